@@ -148,7 +148,7 @@ def one_step_check(out: Path, data_cfg, cache) -> dict[str, float]:
     model = WorldModel.from_pretrained(out / "world" / "model").eval()
     tok = load_tokenizer(out / "world" / "model")
     store = EpisodeStore.open(out / "data")
-    checks = WorldEval(store, tok, "test", data_cfg.context, 1, clips=128, latents=cache,
+    checks = WorldEval(store, tok, "test", data_cfg.context, 1, clips=256, latents=cache,
                        cf_chunk=data_cfg.cf_chunk)  # fmt: skip
     with torch.no_grad():
         return checks.eval_fn(model, 0)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from sampo.evaluation.frames import PSNR_CAP_DB, psnr, ssim, video_metric
+from sampo.evaluation.frames import PSNR_CAP_DB, anchored, psnr, ssim, video_metric
 
 
 def _smooth_images(shape: tuple[int, ...], seed: int = 0) -> torch.Tensor:
@@ -159,3 +159,23 @@ def test_results_do_not_depend_on_chunking():
         picks = [(0, 0), (1, 105), (1, 106), (1, 149)]  # flat 0, 255 | 256, 299: both chunks
         alone = torch.stack([metric(x[b, i], y[b, i]) for b, i in picks])
         assert torch.allclose(torch.stack([together[b, i] for b, i in picks]), alone)
+
+
+def test_anchored_frames_turn_a_no_change_prediction_into_the_copy_last_baseline():
+    g = torch.Generator().manual_seed(0)
+    real = torch.rand(3, 3, 8, 8, generator=g)
+    decoded = (real + 0.05 * torch.randn(3, 3, 8, 8, generator=g)).clamp(0, 1)  # lossy tokenizer
+    # predicting the decoded last frame ("nothing moves") gives the real last frame back
+    assert torch.allclose(anchored(decoded, real, decoded), real, atol=1e-6)
+    # a perfect tokenizer leaves the decoded prediction as it is, for every rollout step
+    pred = torch.rand(3, 4, 3, 8, 8, generator=g)
+    assert torch.allclose(anchored(pred, real, real), pred)
+    # the predicted change is kept: a region that brightens by 0.2 brightens the real frame
+    moved = decoded.clone()
+    moved[:, :, :2, :2] += 0.2
+    out = anchored(moved.clamp(0, 1), real, decoded)
+    delta = (moved.clamp(0, 1) - decoded)[:, :, :2, :2]
+    assert torch.allclose(out[:, :, :2, :2], (real[:, :, :2, :2] + delta).clamp(0, 1), atol=1e-6)
+    assert out.min() >= 0 and out.max() <= 1
+    with pytest.raises(ValueError, match="differ"):
+        anchored(pred, real, real[:, :, :4])

@@ -1,5 +1,6 @@
 """Options beyond the paper's defaults: the flow target (``latent`` | ``delta``), the sampling
-temperature, and the scaled ACVF gate; each keeps the properties the method relies on."""
+temperature, the scaled ACVF gate and the coarse-condition noise; each keeps the properties the
+method relies on."""
 
 import pytest
 import torch
@@ -68,3 +69,17 @@ def test_scaled_gate_keeps_the_residual_zero_at_init_and_for_the_noop():
     assert out.control_residual[0].abs().max() == 0
     moved = model.velocity(x, 0.5, s, coarse, hist, states[s], torch.ones(2, 2))
     assert moved.control_residual[0].abs().max() > 0
+
+
+@torch.no_grad()
+def test_coarse_noise_perturbs_only_the_condition_of_the_finer_scales():
+    """Conditioning augmentation noises z_{t+1}^{<s} where it conditions scale s: the coarsest
+    scale, which has no coarser condition, keeps its exact flow error; every finer one moves."""
+    lat, act = pyramid(2, 4), actions(2, 3)
+    terms = {}
+    for noise in (0.0, 0.5):
+        model = perturb(tiny_model(coarse_noise=noise), std=0.05)
+        _, terms[noise] = model.loss(lat, act, generator=torch.Generator().manual_seed(3))
+    assert torch.equal(terms[0.0]["flow_s0"], terms[0.5]["flow_s0"])
+    for s in (1, 2, 3):
+        assert not torch.equal(terms[0.0][f"flow_s{s}"], terms[0.5][f"flow_s{s}"])

@@ -216,3 +216,17 @@ def test_a_broken_directory_gives_an_error_naming_the_file(saved, case):
     with pytest.raises(error, match=pattern) as info:
         WorldModel.from_pretrained(directory)
     assert str(directory) in str(info.value)  # the full path, not only the file name
+
+
+def test_a_model_saved_before_a_training_only_option_loads_with_it_off(saved):
+    """Files written before ``coarse_noise`` existed lack the key; it only shapes the training
+    loss, so they load, with the option off (how they were trained), and predict as before."""
+    from sampo.model.persist import TRAINING_ONLY_ADDED
+
+    directory, _, _ = saved
+    before = WorldModel.from_pretrained(directory)
+    _edit_json(directory, lambda m: [m["config"].pop(k) for k in TRAINING_ONLY_ADDED])
+    after = WorldModel.from_pretrained(directory)
+    assert after.cfg.coarse_noise == 0.0
+    for (name, p), (_, q) in zip(before.state_dict().items(), after.state_dict().items()):
+        assert torch.equal(p, q), name

@@ -103,3 +103,29 @@ def test_config_typos_are_refused_before_any_work(world, capsys):
         cfg = load_world_config(None, [*TINY, "train.rollout.enabled=true",
                                        "train.rollout.omega_scale=[1.0,1.0]"])  # fmt: skip
         train_world_model(world / "data", world / "omega", world / "tok", cfg)
+
+
+def test_one_step_checks_split_off_the_windows_in_which_nothing_moves(world):
+    """Copy-last is exact (the 100 dB cap) where the next frame repeats the last context frame;
+    the *_moving metrics are the same comparison on the other windows, and their share is the
+    share of windows whose next frame differs."""
+    from sampo.data.windows import WindowDataset
+    from sampo.evaluation.frames import PSNR_CAP_DB
+    from sampo.training.world_eval import WorldEval
+    from tests.evaluation.tiny_world import tiny_model
+
+    store = EpisodeStore.open(world / "data")
+    windows = WindowDataset(store, "test", 2, 1)
+    same = [
+        bool((w["frames"][2] == w["frames"][1]).all())
+        for w in map(windows.__getitem__, range(len(windows)))
+    ]
+    assert 0 < sum(same) < len(same)  # the fixture has both kinds
+    checks = WorldEval(store, tiny_tokenizer(), "test", 2, 1, clips=len(windows))
+    m = checks.eval_fn(tiny_model(), 0)
+    assert m["val_moving_frac"] == pytest.approx(1 - sum(same) / len(same))
+    static = sum(same) / len(same)
+    assert m["val_copy_last_psnr"] == pytest.approx(
+        static * PSNR_CAP_DB + (1 - static) * m["val_copy_last_psnr_moving"], rel=1e-5
+    )
+    assert m["val_copy_last_psnr_moving"] < PSNR_CAP_DB

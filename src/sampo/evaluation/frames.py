@@ -42,6 +42,27 @@ def _as_unit(x: torch.Tensor, name: str) -> torch.Tensor:
     return x
 
 
+def anchored(
+    pred: torch.Tensor, last_real: torch.Tensor, last_decoded: torch.Tensor
+) -> torch.Tensor:
+    """Context-anchored frames ``clamp(x_t + D(z^_{t+k}) - D(z_t), 0, 1)``: the decoded change
+    that the model predicts from the last context latent ``z_t``, added to the real last context
+    frame ``x_t``. Images in [0, 1]; ``pred (B, ..., C, H, W)``, the two others ``(B, C, H, W)``.
+
+    A prediction of "no change" (``z^ = z_t``) gives back ``x_t`` exactly, the copy-last-frame
+    baseline, so an anchored frame differs from that baseline only by what the model predicts;
+    with a perfect tokenizer (``D(z_t) = x_t``) it is the plain decoded frame. It also removes the
+    tokenizer's reconstruction error wherever the model predicts nothing moves.
+    """
+    if last_real.shape != last_decoded.shape:
+        shapes = f"{tuple(last_real.shape)} and {tuple(last_decoded.shape)}"
+        raise ValueError(f"last_real and last_decoded shapes {shapes} differ")
+    offset = last_real.float() - last_decoded.float()
+    while offset.dim() < pred.dim():
+        offset = offset.unsqueeze(1)
+    return (pred.float() + offset).clamp(0.0, 1.0)
+
+
 def _per_image(
     fn: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
     pred: torch.Tensor,

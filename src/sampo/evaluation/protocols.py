@@ -185,6 +185,9 @@ PROTOCOLS: dict[str, Protocol] = {
             num_videos=64,
             samples=4,
             reduce="mean",
+            # CF Acc is a proportion: 64 points leave a standard error of ~4.5 points at 85 %,
+            # 256 about 2.2; one-step rollouts are cheap at 64x64
+            cf_clips=256,
             note="PushT 64x64 held-out test episodes (sampo's built-in default)",
         ),
     ]

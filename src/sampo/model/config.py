@@ -86,6 +86,11 @@ class WorldModelConfig:
     sample_temperature: float = 1.0
     # ---- objectives (eq. 12, 8, 17, 18, 23, 24)
     tau_sampling: str = "uniform"  # uniform | logit_normal
+    # Conditioning augmentation of L_Flow (ours; 0 = off): the coarser scales z_{t+1}^{<s} that
+    # condition scale s come from the encoded ground truth in training but are generated at
+    # inference; adding N(0, sigma^2) noise, sigma ~ U(0, coarse_noise) per transition, teaches
+    # the finer scales not to lean on an exact coarse condition.
+    coarse_noise: float = 0.0
     flow_weights: list[float] = field(default_factory=list)  # w_s (default 1)
     plan_weights: list[float] = field(default_factory=list)  # alpha_s (default 1)
     lambda_plan: float = 0.1
@@ -178,6 +183,7 @@ class WorldModelConfig:
         need(all(k >= 1 for k in self.ode_steps), "ode_steps", "entries must be >= 1")
         need(self.roll_ode_steps >= 1, "roll_ode_steps", "must be >= 1")
         need(all(0 <= s < n for s in self.cf_scales), "cf_scales", f"indices must be in [0, {n})")
+        need(self.coarse_noise >= 0, "coarse_noise", "must be >= 0")
         for key in ("lambda_plan", "lambda_cf", "lambda_noop", "lambda_roll", "cf_margin"):
             need(getattr(self, key) >= 0, key, "must be >= 0")
         need(self.proprio_dim >= 0, "proprio_dim", "must be >= 0")

@@ -49,6 +49,11 @@ def save_pretrained(model, directory, tokenizer=None, tokenizer_ref=None) -> Pat
     return directory
 
 
+# Config fields added after the first saved models that only shape the training loss: a file
+# written before them loads with the value that reproduces how it was trained.
+TRAINING_ONLY_ADDED: dict[str, object] = {"coarse_noise": 0.0}
+
+
 def read_model_meta(directory) -> dict:
     path = Path(directory) / CONFIG_FILE
     meta = read_json(path, what="world-model config")
@@ -66,13 +71,16 @@ def load_pretrained(directory, device="cpu"):
     directory = Path(directory)
     meta = read_model_meta(directory)
     path = directory / CONFIG_FILE
-    # save_pretrained writes every key; a missing one must not fall back to its default silently
+    # save_pretrained writes every key; a missing one must not fall back to its default silently,
+    # except the training-only options added since the format began (TRAINING_ONLY_ADDED), which
+    # do not change the saved network and read as "off"
     fields = [f.name for f in dataclasses.fields(WorldModelConfig)]
-    lacking = sorted(k for k in fields if k not in meta["config"])
+    config = {**TRAINING_ONLY_ADDED, **meta["config"]}
+    lacking = sorted(k for k in fields if k not in config)
     if lacking:
         raise ValueError(f"{path}: field 'config' lacks keys {lacking}")
     try:
-        cfg = load_config(WorldModelConfig, base=meta["config"])
+        cfg = load_config(WorldModelConfig, base=config)
     except ConfigError as exc:
         raise ValueError(f"{path}: field 'config': {exc}") from None
     model = WorldModel(cfg)

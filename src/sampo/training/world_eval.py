@@ -9,7 +9,14 @@
   copy-last-frame baseline), ``val_copy_last_decoded_psnr`` the same baseline through the
   tokenizer (the decoded last context latent) and ``val_tokenizer_psnr`` the decoded true next
   latent (the tokenizer's ceiling); ``val_latent_rmse`` / ``val_copy_last_rmse`` the one-step
-  and copy-last errors in latent space (the full pyramid). ``val_cf_acc`` is CF Acc (paper
+  and copy-last errors in latent space (the full pyramid). Copy-last is exact, and capped at
+  ``PSNR_CAP_DB`` = 100 dB, on windows in which nothing moves, so its mean is dominated by them:
+  ``val_psnr_moving`` / ``val_copy_last_psnr_moving`` repeat the comparison on the windows whose
+  next frame differs from the last context frame (``val_moving_frac`` of them).
+  ``val_psnr_anchored`` (and ``_moving``) score the context-anchored prediction
+  (``sampo.evaluation.frames.anchored``: the predicted change from the decoded last context
+  latent, added to the real last frame), under which predicting "no change" is exactly the
+  copy-last baseline. ``val_cf_acc`` is CF Acc (paper
   eq. 30-31) on chunks of ``cf_chunk`` actions (1 by default, as eq. 30): the factual chunk
   against the chunk of another held-out window under the same history and sampling noise,
   compared at the chunk's last frame, pairs with
@@ -30,7 +37,7 @@ import torch
 from sampo.data.store import EpisodeStore
 from sampo.data.windows import WindowDataset
 from sampo.evaluation.eval_data import spread
-from sampo.evaluation.frames import psnr
+from sampo.evaluation.frames import PSNR_CAP_DB, anchored, psnr
 from sampo.evaluation.world_metrics import counterfactual_accuracy, pyramid_rms
 from sampo.tokenizer.pyramid import build_pyramid
 from sampo.training.video import save_video
@@ -111,14 +118,26 @@ class WorldEval:
         frames = b["frames"].permute(0, 1, 4, 2, 3).float() / 255.0  # (B, L, 3, H, W)
         target = frames[:, tc]
         first = [p[:, :1] for p in pred]
+        pred_frames = out.frames[:, 0].float().cpu()
+        decoded_last = self._decode(last[-1][:, 0])
+        db = psnr(pred_frames, target)
+        db_anchored = psnr(anchored(pred_frames, frames[:, tc - 1], decoded_last), target)
+        db_copy = psnr(frames[:, tc - 1], target)
+        moving = db_copy < PSNR_CAP_DB  # the next frame differs from the last context frame
         metrics = {
-            "val_psnr": float(psnr(out.frames[:, 0].float().cpu(), target).mean()),
-            "val_copy_last_psnr": float(psnr(frames[:, tc - 1], target).mean()),
-            "val_copy_last_decoded_psnr": float(psnr(self._decode(last[-1][:, 0]), target).mean()),
+            "val_psnr": float(db.mean()),
+            "val_psnr_anchored": float(db_anchored.mean()),
+            "val_copy_last_psnr": float(db_copy.mean()),
+            "val_copy_last_decoded_psnr": float(psnr(decoded_last, target).mean()),
             "val_tokenizer_psnr": float(psnr(self._decode(truth[-1][:, 0]), target).mean()),
             "val_latent_rmse": float(pyramid_rms(first, [t[:, :1] for t in truth]).mean()),
             "val_copy_last_rmse": float(pyramid_rms(last, [t[:, :1] for t in truth]).mean()),
+            "val_moving_frac": float(moving.float().mean()),
         }
+        if moving.any():
+            metrics["val_psnr_moving"] = float(db[moving].mean())
+            metrics["val_psnr_anchored_moving"] = float(db_anchored[moving].mean())
+            metrics["val_copy_last_psnr_moving"] = float(db_copy[moving].mean())
         if model.cfg.action_conditioned and actions is not None and len(actions) > 1:
             fact = actions[:, tc - 1 : tc - 1 + chunk]
             neg = fact.roll(1, dims=0)  # the chunk of another held-out window
