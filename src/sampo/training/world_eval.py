@@ -18,7 +18,7 @@
   latent, added to the real last frame), under which predicting "no change" is exactly the
   copy-last baseline. ``val_cf_acc`` is CF Acc (paper
   eq. 30-31) on chunks of ``cf_chunk`` actions (1 by default, as eq. 30): the factual chunk
-  against the chunk of another held-out window under the same history and sampling noise,
+  against the chunk of a distant held-out window under the same history and sampling noise,
   compared at the chunk's last frame, pairs with
   ``||a - ã||_2 <= cf_delta_a`` left out, ties counted 1/2. The full protocol of ``sampo eval``
   is richer; this is the training-time signal.
@@ -140,7 +140,10 @@ class WorldEval:
             metrics["val_copy_last_psnr_moving"] = float(db_copy[moving].mean())
         if model.cfg.action_conditioned and actions is not None and len(actions) > 1:
             fact = actions[:, tc - 1 : tc - 1 + chunk]
-            neg = fact.roll(1, dims=0)  # the chunk of another held-out window
+            # the chunk of the window half the set away: the windows are spread evenly over the
+            # split, so it lies in another episode or far in time (the adjacent window often
+            # repeats the factual chunk, as behaviour policies hold an action for many steps)
+            neg = fact.roll(max(1, len(fact) // 2), dims=0)
             valid = (fact - neg).flatten(1).norm(dim=1) > self.cf_delta_a
             if valid.any():
                 alt = actions.clone()
