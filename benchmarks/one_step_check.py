@@ -4,9 +4,10 @@
 
 Runs ``sampo.quickstart.one_step_check`` (256 spread windows of the test episodes: one-step PSNR
 against copying the last frame, on all windows and on those in which something moves, plain and
-context-anchored; CF Acc against distant windows' actions) with the code of this checkout, and
-writes benchmarks/results/one_step_check.json. Use it after a change to the check itself, so
-that a trained run need not be trained again.
+context-anchored; CF Acc against distant windows' actions) with the code of this checkout, under
+the preset recorded in the run's quickstart.json, and writes
+benchmarks/results/one_step_check.json. Use it after
+a change to the check itself, so that a trained run need not be trained again.
 """
 
 from __future__ import annotations
@@ -20,9 +21,9 @@ from pathlib import Path
 import torch
 
 from sampo.data.store import EpisodeStore
-from sampo.io import atomic_write_json
+from sampo.io import atomic_write_json, read_json
+from sampo.model.persist import load_tokenizer
 from sampo.quickstart import one_step_check
-from sampo.tokenizer.autoencoder import Tokenizer
 from sampo.tokenizer.cache import LatentCache
 from sampo.training.world import load_world_config
 
@@ -30,14 +31,19 @@ from sampo.training.world import load_world_config
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("run", type=Path, help="quickstart output directory (runs/quickstart)")
-    ap.add_argument("--preset", default="pusht-quick")
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/one_step_check.json"))
     a = ap.parse_args()
-    if not (a.run / "world" / "model").is_dir():
-        sys.exit(f"{a.run}: no world/model directory (is this a finished quickstart run?)")
+    world = a.run / "world"
+    summary = a.run / "quickstart.json"
+    if not (world / "model").is_dir() or not summary.is_file():
+        sys.exit(f"{a.run}: no world/model and quickstart.json (a finished quickstart run?)")
     torch.set_num_threads(2)
-    cfg = load_world_config(a.preset)
-    tokenizer = Tokenizer.from_pretrained(a.run / "tokenizer" / "tokenizer")
+    preset = read_json(summary, "quickstart summary").get("preset")
+    if not isinstance(preset, str):
+        sys.exit(f"{summary}: field 'preset' must name the preset the run was trained with")
+    cfg = load_world_config(preset)
+    # the tokenizer bundled with the model, which the check decodes with
+    tokenizer = load_tokenizer(world / "model")
     cache = LatentCache.open(a.run / "latents", tokenizer, EpisodeStore.open(a.run / "data"))
     result = one_step_check(a.run, cfg.data, cache)
     commit = subprocess.run(

@@ -10,7 +10,7 @@
   tokenizer (the decoded last context latent) and ``val_tokenizer_psnr`` the decoded true next
   latent (the tokenizer's ceiling); ``val_latent_rmse`` / ``val_copy_last_rmse`` the one-step
   and copy-last errors in latent space (the full pyramid). Copy-last is exact, and capped at
-  ``PSNR_CAP_DB`` = 100 dB, on windows in which nothing moves, so its mean is dominated by them:
+  ``frames.PSNR_CAP_DB`` = 100 dB, on windows in which nothing moves, so they dominate its mean:
   ``val_psnr_moving`` / ``val_copy_last_psnr_moving`` repeat the comparison on the windows whose
   next frame differs from the last context frame (``val_moving_frac`` of them).
   ``val_psnr_anchored`` (and ``_moving``) score the context-anchored prediction
@@ -37,7 +37,7 @@ import torch
 from sampo.data.store import EpisodeStore
 from sampo.data.windows import WindowDataset
 from sampo.evaluation.eval_data import spread
-from sampo.evaluation.frames import PSNR_CAP_DB, anchored, psnr
+from sampo.evaluation.frames import anchored, psnr
 from sampo.evaluation.world_metrics import counterfactual_accuracy, pyramid_rms
 from sampo.tokenizer.pyramid import build_pyramid
 from sampo.training.video import save_video
@@ -119,11 +119,11 @@ class WorldEval:
         target = frames[:, tc]
         first = [p[:, :1] for p in pred]
         pred_frames = out.frames[:, 0].float().cpu()
-        decoded_last = self._decode(last[-1][:, 0])
+        last_frame, decoded_last = frames[:, tc - 1], self._decode(last[-1][:, 0])
         db = psnr(pred_frames, target)
-        db_anchored = psnr(anchored(pred_frames, frames[:, tc - 1], decoded_last), target)
-        db_copy = psnr(frames[:, tc - 1], target)
-        moving = db_copy < PSNR_CAP_DB  # the next frame differs from the last context frame
+        db_anchored = psnr(anchored(pred_frames, last_frame, decoded_last), target)
+        db_copy = psnr(last_frame, target)
+        moving = (last_frame != target).flatten(1).any(1)  # the next frame differs from the last
         metrics = {
             "val_psnr": float(db.mean()),
             "val_psnr_anchored": float(db_anchored.mean()),
