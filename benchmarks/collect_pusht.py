@@ -15,7 +15,7 @@ import time
 from pathlib import Path
 
 from sampo.data.pusht import CollectConfig, collect_pusht
-from sampo.io import atomic_write_json
+from sampo.core.io import atomic_write_json
 
 
 def main() -> None:

@@ -22,10 +22,10 @@ from pathlib import Path
 
 import torch
 
-from sampo.io import atomic_write_text
-from sampo.model import WorldModel
+from sampo.core.io import atomic_write_text
+from sampo.world import WorldModel
 from sampo.tokenizer.pyramid import build_pyramid
-from sampo.training.world import load_world_config
+from sampo.world.train import load_world_config
 
 
 def _sync(device: torch.device) -> None:

@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/one_step_check.py runs/quickstart
 
-Runs ``sampo.quickstart.one_step_check`` (256 spread windows of the test episodes: one-step PSNR
+Runs ``sampo.apps.quickstart.one_step_check`` (256 spread windows of the test episodes: one-step PSNR
 against copying the last frame, on all windows and on those in which something moves, plain and
 context-anchored; CF Acc against distant windows' actions) with the code of this checkout, under
 the preset recorded in the run's quickstart.json, and writes
@@ -21,11 +21,11 @@ from pathlib import Path
 import torch
 
 from sampo.data.store import EpisodeStore
-from sampo.io import atomic_write_json, read_json
-from sampo.model.persist import load_tokenizer
-from sampo.quickstart import one_step_check
+from sampo.core.io import atomic_write_json, read_json
+from sampo.world.persist import load_tokenizer
+from sampo.apps.quickstart import one_step_check
 from sampo.tokenizer.cache import LatentCache
-from sampo.training.world import load_world_config
+from sampo.world.train import load_world_config
 
 
 def main() -> None:

@@ -30,9 +30,9 @@ from pathlib import Path
 
 import torch
 
-from sampo.config import load_config
-from sampo.io import atomic_write_json
-from sampo.model import WorldModel, WorldModelConfig, fast_bf16_available
+from sampo.core.config import load_config
+from sampo.core.io import atomic_write_json
+from sampo.world import WorldModel, WorldModelConfig, fast_bf16_available
 from sampo.tokenizer.autoencoder import Tokenizer
 from sampo.tokenizer.config import TokenizerConfig
 

@@ -22,7 +22,7 @@ from sampo.data.meta import DatasetMeta
 from sampo.data.store import write_episode, write_meta
 from sampo.evaluation.evaluate import EvalOptions, evaluate
 from sampo.evaluation.report import DESCRIPTIONS, METRIC_KEYS
-from tests.evaluation.tiny_world import tiny_model, tiny_tokenizer, write_square_store
+from tests.helpers.tiny_world import tiny_model, tiny_tokenizer, write_square_store
 
 torch.set_num_threads(1)
 

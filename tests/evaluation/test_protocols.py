@@ -9,12 +9,12 @@ from dataclasses import asdict
 import numpy as np
 import pytest
 
-from sampo.config import ConfigError
+from sampo.core.config import ConfigError
 from sampo.data.store import EpisodeStore
 from sampo.evaluation.eval_data import EvalData
-from sampo.evaluation.i3d import MIN_FRAMES
 from sampo.evaluation.protocols import PROTOCOLS, Protocol, fast_variant, get_protocol
-from tests.evaluation.tiny_world import tiny_tokenizer, write_store
+from sampo.metrics.i3d import MIN_FRAMES
+from tests.helpers.tiny_world import tiny_tokenizer, write_store
 
 PAPER = ["bair-1-15", "bair-2-28", "bair-2-48", "robonet-2-10", "cityscapes-2-28", "1x-2-10"]
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sampo.config import load_config
+from sampo.core.config import load_config
 from sampo.tokenizer.config import TokenizerConfig, TokenizerTrainConfig
 
 # A tokenizer small enough to train in seconds on a CPU (same structure as the default one).

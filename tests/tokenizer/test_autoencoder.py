@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from sampo.config import ConfigError, load_config
+from sampo.core.config import ConfigError, load_config
 from sampo.tokenizer.autoencoder import CONFIG_FILE, WEIGHTS_FILE, Tokenizer, to_uint8
 from sampo.tokenizer.config import TokenizerConfig
 

@@ -12,14 +12,14 @@ import pytest
 import torch
 
 from sampo.cli import main
-from sampo.config import load_config
-from sampo.evaluation.frames import psnr
+from sampo.core.config import load_config
+from sampo.engine import checkpoint as ckpt
+from sampo.engine.logger import read_log
+from sampo.engine.optim import build_scheduler
+from sampo.metrics.frames import psnr
 from sampo.tokenizer.autoencoder import Tokenizer, to_uint8
 from sampo.tokenizer.config import TokenizerTrainConfig
 from sampo.tokenizer.train import TrainingInterrupted, train_config, train_tokenizer
-from sampo.training import checkpoint as ckpt
-from sampo.training.logger import read_log
-from sampo.training.optim import build_scheduler
 
 from .conftest import tiny_train_config
 
@@ -212,7 +212,7 @@ def test_one_cycle_schedule():
 def test_missing_lpips_weights_turn_the_term_off_with_a_note(
     pusht_store, tmp_path, capsys, monkeypatch
 ):
-    import sampo.evaluation.lpips as lp
+    import sampo.metrics.lpips as lp
 
     def missing(*a, **k):
         raise FileNotFoundError("lpips_alex.safetensors: weights not installed")

@@ -31,7 +31,7 @@ tokenizer:
 encode:
   batch_size: 256
 # ---- world model (sampo train): every Table V mechanism on (the full SAMPO++ row); see
-# sampo/model/config.py for the one-flag ablations. Sized to train on a 2-core CPU in <= 20 min,
+# sampo/world/config.py for the one-flag ablations. Sized to train on a 2-core CPU in <= 20 min,
 # which asks for choices of ours beyond the paper's (measured on PushT, see README):
 # - renderer_history: 2: the renderer sees the last two frames of its scale, so the agent's
 #   velocity is visible locally (its next position is ~0.3 a_t + 0.3 v_t);
@@ -42,7 +42,7 @@ encode:
 #   ODE path (training still uses x_0 ~ N(0, I));
 # - flow_weights [0.5, 0.5, 1, 2] (w_s of eq. 12, mean 1): the finest scale, which holds the
 #   agent's position, has the largest flow error; coarse_noise: 0.3 (conditioning augmentation of
-#   the coarse-scale condition, see sampo/model/config.py). Measured on the data and tokenizer
+#   the coarse-scale condition, see sampo/world/config.py). Measured on the data and tokenizer
 #   of the README's quickstart run: with them, a 19-minute run on 1 thread beside another run
 #   (1529 steps) reached a test one-step PSNR of 30.66 dB, `sampo eval` CF Acc 87.5 % and AA_cos
 #   0.44 (256 pairs); the quickstart model without them (2 threads, 2118 steps) 30.49 dB,
@@ -91,17 +91,6 @@ train:
   # the LR schedule runs to completion within this wall-clock budget (fewer steps on a slower
   # or busier machine)
   time_budget_minutes: 19.0
-  rollout:
-    enabled: true
-    start_step: 1000
-    p_roll_start: 0.0
-    p_roll_end: 0.3
-    anneal_steps: 1000
-    rollout_prob: 0.25
-    k_start: 1
-    k_max: 3
-    k_ramp_steps: 1000
-    omega_scale: [1.0, 1.0, 0.5, 0.25]
 data:
   context: 2
   horizon: 6
@@ -110,3 +99,15 @@ data:
   eval_split: val
   eval_clips: 64
   sample_clips: 2
+# the self-forcing schedule of Sec. III-E (eq. 22-23)
+rollout:
+  enabled: true
+  start_step: 1000
+  p_roll_start: 0.0
+  p_roll_end: 0.3
+  anneal_steps: 1000
+  rollout_prob: 0.25
+  k_start: 1
+  k_max: 3
+  k_ramp_steps: 1000
+  omega_scale: [1.0, 1.0, 0.5, 0.25]

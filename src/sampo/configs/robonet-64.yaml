@@ -68,17 +68,6 @@ train:
   eval_every: 5000
   sample_every: 10000
   num_workers: 4
-  rollout:
-    enabled: true
-    start_step: 50000
-    p_roll_start: 0.0
-    p_roll_end: 0.5
-    anneal_steps: 100000
-    rollout_prob: 0.25
-    k_start: 1
-    k_max: 4
-    k_ramp_steps: 100000
-    omega_scale: [1.0, 1.0, 0.5, 0.25]
 data:
   context: 2
   horizon: 10
@@ -87,3 +76,15 @@ data:
   eval_split: val
   eval_clips: 64
   sample_clips: 4
+# the self-forcing schedule of Sec. III-E (eq. 22-23)
+rollout:
+  enabled: true
+  start_step: 50000
+  p_roll_start: 0.0
+  p_roll_end: 0.5
+  anneal_steps: 100000
+  rollout_prob: 0.25
+  k_start: 1
+  k_max: 4
+  k_ramp_steps: 100000
+  omega_scale: [1.0, 1.0, 0.5, 0.25]

@@ -24,7 +24,8 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from sampo.config import ConfigError
+from sampo.core.config import ConfigError
+from sampo.core.io import atomic_write_json
 from sampo.data.actions import ActionNormalizer
 from sampo.data.meta import DatasetMeta, EpisodeRecord
 from sampo.data.pusht_policies import POLICIES, SceneState, block_centroid, make_policy
@@ -37,7 +38,6 @@ from sampo.data.store import (
     write_episode,
     write_meta,
 )
-from sampo.io import atomic_write_json
 
 WORKSPACE = 512.0
 

@@ -28,8 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
+from sampo.core.io import atomic_write_json, read_json
 from sampo.data.meta import DatasetMeta, EpisodeRecord
-from sampo.io import atomic_write_json, read_json
 
 EPISODE_ARRAYS = ("frames", "actions", "rewards", "success", "state", "actions_raw")
 

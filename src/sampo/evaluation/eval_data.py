@@ -14,20 +14,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from sampo.core.indexing import spread
 from sampo.data.actions import ActionNormalizer
 from sampo.data.store import EpisodeStore
 from sampo.evaluation.probes import Anchors
 from sampo.tokenizer.pyramid import build_pyramid
 
 Point = tuple[int, int]  # (episode, t): t is the index of the last context frame
-
-
-def spread(items: list, n: int) -> list:
-    """``n`` items spread evenly over ``items`` (all of them when ``n >= len(items)``)."""
-    if n >= len(items):
-        return list(items)
-    idx = np.linspace(0, len(items) - 1, n).round().astype(np.int64)
-    return [items[i] for i in idx]
 
 
 class EvalData:

@@ -31,13 +31,14 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from sampo.core.indexing import batch_slices
 from sampo.data.store import EpisodeStore
 from sampo.evaluation import figures
 from sampo.evaluation.eval_data import EvalData, resolve_latent_cache
-from sampo.evaluation.frames import video_metric
 from sampo.evaluation.probes import Anchors, counterfactual_probe, flow_probe, predict_chunk
 from sampo.evaluation.protocols import Protocol, get_protocol
-from sampo.evaluation.world_metrics import action_alignment, counterfactual_accuracy, drift_curve
+from sampo.metrics.frames import video_metric
+from sampo.metrics.world import action_alignment, counterfactual_accuracy, drift_curve
 
 CONFIG_FILE = "world_model.json"
 
@@ -134,10 +135,6 @@ def _seed(seed: int, *parts: int) -> int:
     return s
 
 
-def _batches(n: int, size: int) -> list[slice]:
-    return [slice(i, min(i + size, n)) for i in range(0, n, size)]
-
-
 def _subset(a: Anchors, sl: slice | list[int]) -> Anchors:
     def pick(x):
         return None if x is None else x[sl]
@@ -163,7 +160,7 @@ def perceptual_metrics(ctx: EvalContext, seed: int) -> dict[str, Any]:
     Streams over the ``samples``: each sample's frames are scored (per clip, averaged over the
     predicted frames) and, for the first ``fvd_samples``, passed through I3D, then dropped, so
     memory does not grow with the number of samples (BAIR: 100 x 256 clips). The per-clip values
-    are reduced over samples by ``reduce`` exactly as :func:`~sampo.evaluation.frames.video_metric`
+    are reduced over samples by ``reduce`` exactly as :func:`~sampo.metrics.frames.video_metric`
     does on the stacked samples. Frames, LPIPS and I3D run on the evaluation device; the I3D
     features of the real clips are computed once and reused by every seed."""
     p, o, data, model = ctx.protocol, ctx.options, ctx.data, ctx.model
@@ -194,7 +191,7 @@ def perceptual_metrics(ctx: EvalContext, seed: int) -> dict[str, Any]:
     cond = model.cfg.action_conditioned
     for i in range(p.samples):
         parts = []
-        for j, sl in enumerate(_batches(len(points), o.batch_size)):
+        for j, sl in enumerate(batch_slices(len(points), o.batch_size)):
             a = data.anchors(points[sl], p.context, p.horizon)
             r = model.rollout(
                 a.context,
@@ -230,7 +227,7 @@ def perceptual_metrics(ctx: EvalContext, seed: int) -> dict[str, Any]:
         if vals:
             out[key] = float(_reduce_samples(vals, key, p.reduce).mean())
     if gen_feats:
-        from sampo.evaluation.fvd import frechet_distance, gaussian_stats
+        from sampo.metrics.fvd import frechet_distance, gaussian_stats
 
         gen = torch.cat(gen_feats)
         ctx.counts["fvd_real_videos"], ctx.counts["fvd_generated_videos"] = (
@@ -243,8 +240,8 @@ def perceptual_metrics(ctx: EvalContext, seed: int) -> dict[str, Any]:
 
 def _reduce_samples(values: list[torch.Tensor], metric: str, reduce: str) -> torch.Tensor:
     """Per-clip values of N samples ``[(B,)] x N`` -> ``(B,)``: their mean, or the best one
-    (highest PSNR / SSIM, lowest LPIPS), as in :func:`~sampo.evaluation.frames.video_metric`."""
-    from sampo.evaluation.frames import HIGHER_IS_BETTER
+    (highest PSNR / SSIM, lowest LPIPS), as in :func:`~sampo.metrics.frames.video_metric`."""
+    from sampo.metrics.frames import HIGHER_IS_BETTER
 
     x = torch.stack(values)  # (N, B)
     if reduce == "mean":
@@ -254,7 +251,7 @@ def _reduce_samples(values: list[torch.Tensor], metric: str, reduce: str) -> tor
 
 def _lpips(ctx: EvalContext, pred: torch.Tensor, future: torch.Tensor) -> torch.Tensor | None:
     """Per-clip LPIPS ``(B,)`` of one sample, or None with the reason noted."""
-    from sampo.evaluation.weights import CorruptWeights, MetricWeightsMissing
+    from sampo.metrics.weights import CorruptWeights, MetricWeightsMissing
 
     o = ctx.options
     try:
@@ -281,7 +278,7 @@ def _fvd_clip(p: Protocol, clips: torch.Tensor) -> torch.Tensor:
 
 def _fvd_real_features(ctx: EvalContext, truth: torch.Tensor) -> torch.Tensor | None:
     """I3D features of the real clips (once per evaluation), or None with the reason noted."""
-    from sampo.evaluation.i3d import MIN_FRAMES
+    from sampo.metrics.i3d import MIN_FRAMES
 
     if "fvd_real" in ctx.artifacts:
         return ctx.artifacts["fvd_real"]
@@ -299,8 +296,8 @@ def _fvd_real_features(ctx: EvalContext, truth: torch.Tensor) -> torch.Tensor | 
 
 def _i3d(ctx: EvalContext, videos: torch.Tensor, progress: bool = False) -> torch.Tensor | None:
     """I3D features ``(N, 400)`` on the evaluation device, or None with the reason noted."""
-    from sampo.evaluation.fvd import i3d_features
-    from sampo.evaluation.weights import CorruptWeights, MetricWeightsMissing
+    from sampo.metrics.fvd import i3d_features
+    from sampo.metrics.weights import CorruptWeights, MetricWeightsMissing
 
     o = ctx.options
     try:
@@ -344,7 +341,7 @@ def world_metrics(ctx: EvalContext, seed: int) -> dict[str, Any]:
         energy = torch.cat(
             [
                 flow_probe(model, _subset(anchors, sl), _seed(seed, 3, j), o.dtype).action_energy
-                for j, sl in enumerate(_batches(len(anchors), o.batch_size))
+                for j, sl in enumerate(batch_slices(len(anchors), o.batch_size))
             ]
         )
         out["action_energy_per_scale"] = _mean_list(energy)
@@ -366,7 +363,7 @@ def _counterfactual_and_alignment(ctx: EvalContext, anchors: Anchors, points, se
         # its sampling noise) is the same as for the factual rollout; they are dropped below
         neg = torch.stack([anchors.actions[i] if n is None else n[0] for i, n in enumerate(negs)])
         d_pos, d_neg, first = [], [], []
-        for j, sl in enumerate(_batches(len(anchors), o.batch_size)):
+        for j, sl in enumerate(batch_slices(len(anchors), o.batch_size)):
             cf = counterfactual_probe(
                 model, _subset(anchors, sl), neg[sl], _seed(seed, 2, j), p.cf_compare, o.dtype
             )
@@ -388,7 +385,7 @@ def _counterfactual_and_alignment(ctx: EvalContext, anchors: Anchors, points, se
     else:
         ctx.note("cf_acc", "the model is action-free: there is no action to replace")
         first = []
-        for j, sl in enumerate(_batches(len(anchors), o.batch_size)):
+        for j, sl in enumerate(batch_slices(len(anchors), o.batch_size)):
             b = _subset(anchors, sl)
             z = predict_chunk(model, b.context, None, None, _seed(seed, 2, j), 1, o.dtype)
             first.append([x[:, 0] for x in z])
@@ -436,7 +433,7 @@ def _noop(ctx: EvalContext, seed: int) -> dict[str, Any]:
     ratio = torch.cat(
         [
             flow_probe(model, _subset(anchors, sl), _seed(seed, 4, j), o.dtype).noop_residual
-            for j, sl in enumerate(_batches(len(anchors), o.batch_size))
+            for j, sl in enumerate(batch_slices(len(anchors), o.batch_size))
         ]
     )
     return {"noop_res": float(ratio.double().mean()), "noop_res_per_scale": _mean_list(ratio)}
@@ -570,9 +567,9 @@ def evaluate(
     the one saved with the model; ``latents``: a latent cache of that tokenizer and the data.
     Writes the report into ``out`` when given; returns the content of ``metrics.json``."""
     from sampo.evaluation.report import build_metrics, write_report
-    from sampo.model.persist import load_tokenizer
-    from sampo.model.world_model import WorldModel
     from sampo.tokenizer.autoencoder import Tokenizer
+    from sampo.world.persist import load_tokenizer
+    from sampo.world.world_model import WorldModel
 
     start = time.time()
     o = options or EvalOptions()

@@ -2,8 +2,8 @@
 the ground truth vs prediction grid (video and PNG strip), and the counterfactual figure of the
 paper (Fig. 5: the same history under three action chunks, under the ground truth).
 
-Images are written atomically (PNG bytes rendered in memory, then :mod:`sampo.io`); the video
-goes through :func:`sampo.training.video.save_video` (mp4 with imageio-ffmpeg, else GIF).
+Images are written atomically (PNG bytes rendered in memory, then :mod:`sampo.core.io`); the video
+goes through :func:`sampo.core.media.save_video` (mp4 with imageio-ffmpeg, else GIF).
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sampo.io import atomic_write_bytes
+from sampo.core.io import atomic_write_bytes
 
 
 def _pyplot():
@@ -89,7 +89,7 @@ def rollout_grid(
     above a prediction row, time left to right."""
     import imageio.v3 as iio
 
-    from sampo.training.video import save_video
+    from sampo.core.media import save_video
 
     gt, pr = to_uint8(truth), to_uint8(predicted)  # (B, T, H, W, 3)
     b, t, h, w = gt.shape[:4]

@@ -2,7 +2,7 @@
 next latents under factual and counterfactual action chunks from the same real history, planner
 state and sampling noise, and the velocity field along a sampled ODE path.
 
-The formulas applied to what these return are in :mod:`sampo.evaluation.world_metrics`. All
+The formulas applied to what these return are in :mod:`sampo.metrics.world`. All
 queries run under the model's inference autocast (bf16 where the processor is fast at it) and
 take the latent pyramid directly, so the tokenizer is never involved.
 """
@@ -13,8 +13,8 @@ from dataclasses import dataclass
 
 import torch
 
-from sampo.evaluation.world_metrics import action_energy, noop_residual, pyramid_rms
-from sampo.model.rollout import inference_autocast
+from sampo.metrics.world import action_energy, noop_residual, pyramid_rms
+from sampo.world.rollout import inference_autocast
 
 
 @dataclass
@@ -88,7 +88,7 @@ def counterfactual_probe(
     """D+ and D- of equation (30): the same history, planner state and noise (same ``seed``),
     the factual chunk ``anchors.actions`` vs ``negatives (B, L, A)``. ``compare``: ``last`` (the
     distance at the last frame of the chunk) or ``mean`` (the mean over the chunk's frames);
-    the distance is :func:`~sampo.evaluation.world_metrics.pyramid_rms`."""
+    the distance is :func:`~sampo.metrics.world.pyramid_rms`."""
     if compare not in ("last", "mean"):
         raise ValueError(f"compare must be 'last' or 'mean', got {compare!r}")
     if anchors.actions is None or negatives.shape != anchors.actions.shape:

@@ -40,7 +40,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
-from sampo.config import ConfigError, load_config
+from sampo.core.config import ConfigError, load_config
 
 
 @dataclass

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from sampo import __version__
-from sampo.io import atomic_write_json, atomic_write_text
+from sampo.core.io import atomic_write_json, atomic_write_text
 
 METRIC_KEYS = ("psnr", "ssim", "lpips", "fvd", "aa_cos", "cf_acc", "noop_res", "drift_100")
 EXTRA_SCALARS = ("action_energy",)

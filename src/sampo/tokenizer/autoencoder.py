@@ -25,7 +25,7 @@ import numpy as np
 import torch
 import torch.nn as nn
 
-from sampo.io import atomic_save_safetensors, atomic_write_json, load_checked_state, read_json
+from sampo.core.io import atomic_save_safetensors, atomic_write_json, load_checked_state, read_json
 from sampo.tokenizer.config import TokenizerConfig
 from sampo.tokenizer.pyramid import build_pyramid
 

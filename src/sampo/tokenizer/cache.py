@@ -18,6 +18,7 @@ from __future__ import annotations
 import io
 import shutil
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -25,12 +26,20 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from sampo.io import atomic_write_bytes, atomic_write_json, read_json
+from sampo.core.io import atomic_write_bytes, atomic_write_json, read_json
 from sampo.tokenizer.autoencoder import Tokenizer
 from sampo.tokenizer.pyramid import build_pyramid
 
 CACHE_FILE = "cache.json"
 FORMAT = "sampo-latent-cache/1"
+
+
+@dataclass
+class EncodeConfig:
+    """The ``encode`` section of a preset (``sampo encode``)."""
+
+    batch_size: int = 256
+    device: str = "cpu"
 
 
 class StaleCacheError(ValueError):

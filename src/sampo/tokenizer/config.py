@@ -2,7 +2,7 @@
 
 ``TokenizerConfig`` is the architecture; it is stored with the weights by ``save_pretrained``.
 ``TokenizerTrainConfig`` is one training run: it holds a ``TokenizerConfig`` under ``model`` plus
-the optimisation schedule, which runs in the generic engine (``sampo.training``; the mapping onto
+the optimisation schedule, which runs in the generic engine (``sampo.engine``; the mapping onto
 its ``TrainConfig`` is ``sampo.tokenizer.train.train_config``). Shipped presets put both under a
 top-level ``tokenizer:`` key, so that ``load_config(TokenizerTrainConfig, preset="pusht-quick",
 section="tokenizer")`` and the same call on a combined preset file read the same keys (so does the
@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from sampo.config import ConfigError
+from sampo.core.config import ConfigError
 from sampo.tokenizer.pyramid import check_scales
 
 

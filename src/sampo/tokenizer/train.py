@@ -2,7 +2,7 @@
 
 Objective (``make_loss_fn``): edge-weighted L1 + MSE reconstruction, a light KL on the posterior of
 f^0, and LPIPS when its weights are installed (``sampo setup-metrics``) and ``lpips_weight > 0``.
-The optimisation runs in the generic training engine (``sampo.training.Trainer``, shared with
+The optimisation runs in the generic training engine (``sampo.engine.Trainer``, shared with
 ``sampo train``) on single frames of the train split: AdamW, one-cycle schedule (linear warm-up,
 cosine decay to ``min_lr_ratio``; ``train_config`` maps a ``TokenizerTrainConfig`` onto the
 engine's ``TrainConfig``), bf16 autocast where the hardware supports it, a wall-clock
@@ -38,18 +38,18 @@ import yaml
 from torch.utils.data import Dataset
 from tqdm import tqdm
 
-from sampo.config import ConfigError
-from sampo.evaluation.frames import psnr, ssim
-from sampo.io import atomic_write_json, read_json
+from sampo.core.config import ConfigError
+from sampo.core.io import atomic_write_json, read_json
+from sampo.engine import checkpoint as ckpt
+from sampo.engine.config import TrainConfig
+from sampo.engine.logger import RunLogger
+from sampo.engine.state import StepHook, StepState, TrainResult
+from sampo.engine.trainer import Trainer
+from sampo.metrics.frames import psnr, ssim
 from sampo.tokenizer.autoencoder import Tokenizer
 from sampo.tokenizer.config import TokenizerTrainConfig
 from sampo.tokenizer.frames import FrameSource
 from sampo.tokenizer.losses import background_frame, kl_loss, reconstruction_loss
-from sampo.training import checkpoint as ckpt
-from sampo.training.config import TrainConfig
-from sampo.training.logger import RunLogger
-from sampo.training.state import StepHook, StepState, TrainResult
-from sampo.training.trainer import Trainer
 
 TOKENIZER_DIR = "tokenizer"
 # Settings of one invocation, not of the run: a resume may change them.
@@ -101,7 +101,7 @@ def _lpips_model(cfg: TokenizerTrainConfig, say) -> torch.nn.Module | None:
     if cfg.lpips_weight <= 0:
         return None
     try:
-        from sampo.evaluation.lpips import get_lpips_model
+        from sampo.metrics.lpips import get_lpips_model
 
         return get_lpips_model("alex")
     except (ImportError, FileNotFoundError, OSError, ValueError) as exc:

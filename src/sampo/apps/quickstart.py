@@ -1,0 +1,152 @@
+"""``sampo quickstart``: the main job on the built-in PushT default, end to end.
+
+Stages, each a plain function of its own module and each resumable (rerunning the command skips
+finished stages and continues an interrupted one from its last checkpoint):
+
+1. ``data``: collect PushT episodes from the real ``gym-pusht`` simulator (``collect`` section of
+   the preset, ``--episodes`` / ``--seed`` on top);
+2. ``tokenizer``: train the continuous pyramidal tokenizer (``tokenizer`` section);
+3. ``latents``: encode every frame into the latent cache;
+4. ``world``: train the SAMPO++ world model on the cache (``model`` / ``train`` / ``data``);
+5. ``eval``: ``sampo eval`` on the held-out test episodes (protocol ``pusht``, or ``--protocol``).
+
+Everything lands in ``--out`` (default ``runs/quickstart``); ``OUT/quickstart.json`` collects the
+results of every stage (written after each one). The default preset ``pusht-quick`` is sized for
+a 2-core CPU: about 15 minutes of tokenizer and 20 of world-model training.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+from sampo.core.config import load_config, read_preset
+from sampo.core.io import atomic_write_json
+
+PRESET = "pusht-quick"
+
+
+def _collect_config(raw: dict[str, Any], episodes: int | None, seed: int | None):
+    """The preset's ``collect`` section (defaults where it has none), then the command line."""
+    from sampo.data.pusht import CollectConfig
+
+    cfg = load_config(CollectConfig, base=dict(raw.get("collect") or {}))
+    if episodes is not None:
+        cfg.episodes = episodes
+    if seed is not None:
+        cfg.seed = seed
+    return cfg
+
+
+def quickstart(
+    out: str | Path = "runs/quickstart",
+    episodes: int | None = None,
+    seed: int | None = None,
+    preset: str = PRESET,
+    protocol: str = "pusht",
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Run the whole pipeline into ``out``; returns (and writes to OUT/quickstart.json) the results
+    of each stage."""
+    from sampo.data.pusht import collect_pusht
+    from sampo.data.store import EpisodeStore
+    from sampo.data.summary import format_summary
+    from sampo.evaluation.evaluate import EvalOptions, evaluate
+    from sampo.evaluation.protocols import get_protocol
+    from sampo.tokenizer.autoencoder import Tokenizer
+    from sampo.tokenizer.cache import EncodeConfig, encode_dataset
+    from sampo.tokenizer.config import TokenizerTrainConfig
+    from sampo.tokenizer.train import train_tokenizer
+    from sampo.world.train import load_world_config, train_world_model
+
+    out = Path(out)
+    # Read every section first: a typo in the preset fails here, before any work starts.
+    raw = read_preset(preset)
+    collect_cfg = _collect_config(raw, episodes, seed)
+    tok_cfg = load_config(TokenizerTrainConfig, preset=preset, section="tokenizer")
+    enc_cfg = load_config(EncodeConfig, base=dict(raw.get("encode") or {}))
+    world_cfg = load_world_config(preset)
+    get_protocol(protocol)
+    results: dict[str, Any] = {"preset": preset, "protocol": protocol, "out": str(out.resolve())}
+    summary_path = out / "quickstart.json"
+
+    def stage(name: str, started: float, value: Any) -> None:
+        results[name] = value
+        results.setdefault("seconds", {})[name] = round(time.time() - started, 1)
+        atomic_write_json(summary_path, results)
+
+    def banner(text: str) -> None:
+        print(f"\n== quickstart: {text}", flush=True)
+
+    t = time.time()
+    banner(f"1/5 collect {collect_cfg.episodes} PushT episodes -> {out / 'data'}")
+    summary = collect_pusht(out / "data", collect_cfg, progress=progress)
+    print(format_summary(summary))
+    stage("data", t, summary)
+
+    t = time.time()
+    banner(f"2/5 train the tokenizer -> {out / 'tokenizer'}")
+    tok_metrics = train_tokenizer(out / "data", out / "tokenizer", tok_cfg, progress=progress)
+    print(f"tokenizer: held-out PSNR {tok_metrics['psnr']:.2f} dB, SSIM {tok_metrics['ssim']:.4f}")
+    stage("tokenizer", t, tok_metrics)
+
+    t = time.time()
+    banner(f"3/5 encode the latent cache -> {out / 'latents'}")
+    import torch
+
+    tokenizer = Tokenizer.from_pretrained(out / "tokenizer" / "tokenizer")
+    store = EpisodeStore.open(out / "data")
+    with torch.inference_mode():
+        cache = encode_dataset(tokenizer, store, out / "latents", enc_cfg.batch_size,
+                               progress=progress)  # fmt: skip
+    stage("latents", t, {k: cache.header.get(k) for k in ("frames", "frames_per_second")})
+
+    t = time.time()
+    banner(f"4/5 train the world model -> {out / 'world'}")
+    res = train_world_model(
+        out / "data", out / "world", out / "tokenizer", world_cfg, cache=out / "latents"
+    )
+    if res.status != "completed":
+        raise RuntimeError(
+            f"world-model training ended with status {res.status!r} at step {res.step}; "
+            "rerun the same command to resume"
+        )
+    stage("world", t, {"status": res.status, "step": res.step, "final_loss": res.final_loss,
+                       "clips_per_s": res.clips_per_s, "eval": res.eval})  # fmt: skip
+
+    t = time.time()
+    banner(f"5/5 evaluate on held-out episodes (protocol {protocol}) -> {out / 'eval'}")
+    metrics = evaluate(
+        out / "world", out / "data", protocol, out / "eval",
+        options=EvalOptions(progress=progress), latents=out / "latents",
+    )  # fmt: skip
+    evaluated = {k: metrics.get(k) for k in
+                 ("psnr", "ssim", "lpips", "fvd", "aa_cos", "cf_acc", "noop_res", "drift_100",
+                  "notes")}  # fmt: skip
+    evaluated["one_step_test"] = one_step_check(out, world_cfg.data, cache)
+    stage("eval", t, evaluated)
+    banner(f"done: report {out / 'eval' / 'report.md'}, summary {summary_path}")
+    print(json.dumps(results["eval"], indent=2, default=str))
+    return results
+
+
+def one_step_check(out: Path, data_cfg, cache) -> dict[str, float]:
+    """One-step PSNR against the copy-last-frame baseline and CF Acc (chunks of
+    ``data.cf_chunk`` actions) on the held-out test episodes: the checks of ``sampo train``'s
+    periodic evaluation, on the test split."""
+    import torch
+
+    from sampo.data.store import EpisodeStore
+    from sampo.world import WorldModel
+    from sampo.world.checks import WorldEval
+    from sampo.world.persist import load_tokenizer
+
+    model = WorldModel.from_pretrained(out / "world" / "model").eval()
+    tok = load_tokenizer(out / "world" / "model")
+    store = EpisodeStore.open(out / "data")
+    checks = WorldEval(store, tok, "test", data_cfg.context, 1, clips=256, latents=cache,
+                       cf_chunk=data_cfg.cf_chunk)  # fmt: skip
+    with torch.no_grad():
+        return checks.eval_fn(model, 0)

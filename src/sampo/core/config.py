@@ -1,0 +1,122 @@
+"""Typed configuration: dataclasses, YAML presets shipped in ``sampo/configs``, key=value overrides.
+
+Every command builds its config the same way::
+
+    cfg = load_config(CollectConfig, preset="pusht-default", overrides=["episodes=10"])
+
+The dataclass is the schema (OmegaConf structured config): an unknown key or a value of the
+wrong type raises :class:`ConfigError` naming the key and where it came from, before any work
+starts. A dataclass may define ``validate(self)`` for checks across fields; it runs last.
+
+A preset file may hold the config at its top level, or several sections keyed by the name a
+command asks for (``section="tokenizer"``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from importlib import resources
+from pathlib import Path
+from typing import Any, TypeVar
+
+import yaml
+from omegaconf import OmegaConf
+from omegaconf.errors import OmegaConfBaseException
+
+T = TypeVar("T")
+
+
+class ConfigError(ValueError):
+    """A config could not be built: unknown key, wrong type, missing preset or bad value."""
+
+
+def preset_dir() -> Path:
+    """The folder of YAML presets shipped inside the package."""
+    return Path(str(resources.files("sampo") / "configs"))
+
+
+def list_presets() -> list[str]:
+    return sorted(p.stem for p in preset_dir().glob("*.yaml"))
+
+
+def _preset_path(preset: str) -> Path:
+    path = Path(preset)
+    if path.suffix in (".yaml", ".yml") and path.exists():
+        return path
+    shipped = preset_dir() / f"{preset}.yaml"
+    if not shipped.exists():
+        raise ConfigError(
+            f"unknown preset {preset!r}; shipped presets: {', '.join(list_presets())}"
+        )
+    return shipped
+
+
+def read_preset(preset: str, section: str | None = None) -> dict[str, Any]:
+    """The raw mapping of a preset (a shipped name or a path to a YAML file)."""
+    path = _preset_path(preset)
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path}: not valid YAML: {exc}") from exc
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: a preset must be a mapping of keys to values")
+    if section is not None:
+        if section not in data:
+            raise ConfigError(f"{path}: preset has no section {section!r} (has: {sorted(data)})")
+        data = data[section] or {}
+    return data
+
+
+def _describe(exc: OmegaConfBaseException, origin: str) -> str:
+    key = getattr(exc, "full_key", None) or getattr(exc, "key", None)
+    msg = str(exc).splitlines()[0]
+    return f"{origin}: config key {key!r}: {msg}" if key else f"{origin}: {msg}"
+
+
+def load_config(
+    cls: type[T],
+    preset: str | None = None,
+    overrides: list[str] | None = None,
+    section: str | None = None,
+    base: dict[str, Any] | None = None,
+) -> T:
+    """Build a validated ``cls`` instance from defaults, then ``base``, a preset, then overrides."""
+    if not dataclasses.is_dataclass(cls):
+        raise TypeError(f"{cls} is not a dataclass")
+    schema = OmegaConf.structured(cls)
+    OmegaConf.set_struct(schema, True)
+    layers: list[tuple[str, Any]] = []
+    if base:
+        layers.append(("defaults", base))
+    if preset:
+        layers.append((f"preset {preset!r}", read_preset(preset, section)))
+    for item in overrides or []:
+        if "=" not in item:
+            raise ConfigError(f"override {item!r}: expected key=value")
+        layers.append((f"override {item!r}", OmegaConf.from_dotlist([item])))
+    merged = schema
+    for origin, layer in layers:
+        try:
+            merged = OmegaConf.merge(merged, layer)
+        except OmegaConfBaseException as exc:
+            raise ConfigError(_describe(exc, origin)) from None
+    try:
+        obj = OmegaConf.to_object(merged)
+    except OmegaConfBaseException as exc:
+        raise ConfigError(_describe(exc, cls.__name__)) from None
+    validate = getattr(obj, "validate", None)
+    if callable(validate):
+        validate()
+    return obj  # type: ignore[return-value]
+
+
+def to_dict(cfg: Any) -> dict[str, Any]:
+    """A plain, JSON/YAML-serialisable dict of a config dataclass."""
+    return dataclasses.asdict(cfg)
+
+
+def save_config(cfg: Any, path: str | Path) -> None:
+    """Write a config as YAML, atomically."""
+    from sampo.core.io import atomic_write_text
+
+    atomic_write_text(Path(path), yaml.safe_dump(to_dict(cfg), sort_keys=False))

@@ -1,0 +1,171 @@
+"""Periodic checks of ``sampo train`` on held-out windows: does the model follow the actions?
+
+``WorldEval`` holds a fixed set of held-out windows (``context`` real frames, then one step, or
+``horizon`` steps for the sample videos) and gives the engine two callbacks:
+
+- ``eval_fn``: one-step prediction quality and action sensitivity, cheap enough to run every few
+  hundred steps. ``val_psnr`` is the PSNR of the decoded one-step prediction against the real
+  next frame, ``val_copy_last_psnr`` the PSNR of the last real context frame against it (the
+  copy-last-frame baseline), ``val_copy_last_decoded_psnr`` the same baseline through the
+  tokenizer (the decoded last context latent) and ``val_tokenizer_psnr`` the decoded true next
+  latent (the tokenizer's ceiling); ``val_latent_rmse`` / ``val_copy_last_rmse`` the one-step
+  and copy-last errors in latent space (the full pyramid). Copy-last is exact, and capped at
+  ``frames.PSNR_CAP_DB`` = 100 dB, on windows in which nothing moves, so they dominate its mean:
+  ``val_psnr_moving`` / ``val_copy_last_psnr_moving`` repeat the comparison on the windows whose
+  next frame differs from the last context frame (``val_moving_frac`` of them).
+  ``val_psnr_anchored`` (and ``_moving``) score the context-anchored prediction
+  (``sampo.metrics.frames.anchored``: the predicted change from the decoded last context
+  latent, added to the real last frame), under which predicting "no change" is exactly the
+  copy-last baseline. ``val_cf_acc`` is CF Acc (paper
+  eq. 30-31) on chunks of ``cf_chunk`` actions (1 by default, as eq. 30): the factual chunk
+  against the chunk of a distant held-out window under the same history and sampling noise,
+  compared at the chunk's last frame, pairs with
+  ``||a - ã||_2 <= cf_delta_a`` left out, ties counted 1/2. The full protocol of ``sampo eval``
+  is richer; this is the training-time signal.
+- ``sample_fn``: a few ``horizon``-step rollouts under the true actions, decoded and saved as a
+  video (ground truth above, prediction below) in the run's ``samples/step_XXXXXXX``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from sampo.core.indexing import spread
+from sampo.core.media import save_video
+from sampo.data.store import EpisodeStore
+from sampo.data.windows import WindowDataset
+from sampo.metrics.frames import anchored, psnr
+from sampo.metrics.world import counterfactual_accuracy, pyramid_rms
+from sampo.tokenizer.pyramid import build_pyramid
+from sampo.world.train import window_latents
+
+
+def _stack(dataset: WindowDataset, ids: list[int]) -> dict[str, torch.Tensor]:
+    items = [dataset[i] for i in ids]
+    keys = [k for k in ("frames", "latents", "actions") if k in items[0]]
+    return {k: torch.stack([it[k] for it in items]) for k in keys}
+
+
+class WorldEval:
+    """Held-out windows of ``split`` and the engine callbacks built on them."""
+
+    def __init__(
+        self,
+        store: EpisodeStore,
+        tokenizer,
+        split: str,
+        context: int,
+        horizon: int,
+        clips: int = 32,
+        sample_clips: int = 2,
+        latents: Any | None = None,
+        cf_chunk: int = 1,
+        cf_delta_a: float = 0.1,
+        seed: int = 0,
+    ):
+        self.tokenizer, self.context, self.seed = tokenizer, context, seed
+        self.cf_chunk, self.cf_delta_a = max(1, cf_chunk), cf_delta_a
+        self.fps = float(store.meta.fps or 10.0)
+        one = WindowDataset(store, split, context, self.cf_chunk, latents=latents)
+        if len(one) == 0:
+            n = context + self.cf_chunk
+            raise ValueError(f"{store.root}: split {split!r} has no window of {n} frames")
+        self.one = _stack(one, spread(list(range(len(one))), clips))
+        longer = WindowDataset(store, split, context, horizon, latents=latents, load_frames=True)
+        self.long = (
+            _stack(longer, spread(list(range(len(longer))), sample_clips)) if len(longer) else None
+        )
+
+    # ------------------------------------------------------------------ helpers
+    def _pyramid(self, model, batch: dict[str, torch.Tensor]) -> list[torch.Tensor]:
+        f0 = window_latents(batch, self.tokenizer)
+        dev = next(model.parameters()).device
+        return [z.to(dev) for z in build_pyramid(f0, list(model.cfg.scales))]
+
+    def _rollout(self, model, z: list[torch.Tensor], actions, steps: int, decode: bool):
+        tc = self.context
+        ctx = [s[:, :tc] for s in z]
+        conditioned = model.cfg.action_conditioned and actions is not None
+        out = model.rollout(
+            ctx,
+            actions[:, tc - 1 : tc - 1 + steps] if conditioned else None,
+            horizon=None if conditioned else steps,
+            context_actions=actions[:, : tc - 1] if conditioned and tc > 1 else None,
+            tokenizer=self.tokenizer if decode else None,
+            decode=decode,
+            seed=self.seed,
+        )
+        return out
+
+    def _decode(self, f0: torch.Tensor) -> torch.Tensor:
+        return torch.as_tensor(self.tokenizer.decode(f0)).float().cpu()
+
+    # ------------------------------------------------------------------ callbacks
+    @torch.no_grad()
+    def eval_fn(self, model, step: int) -> dict[str, float]:
+        b = self.one
+        z = self._pyramid(model, b)
+        tc, chunk = self.context, self.cf_chunk
+        actions = b.get("actions")
+        out = self._rollout(model, z, actions, chunk, decode=True)
+        truth = [s[:, tc : tc + chunk].float() for s in z]
+        last = [s[:, tc - 1 : tc].float() for s in z]
+        pred = [s.float() for s in out.latents]
+        frames = b["frames"].permute(0, 1, 4, 2, 3).float() / 255.0  # (B, L, 3, H, W)
+        target = frames[:, tc]
+        first = [p[:, :1] for p in pred]
+        pred_frames = out.frames[:, 0].float().cpu()
+        last_frame, decoded_last = frames[:, tc - 1], self._decode(last[-1][:, 0])
+        db = psnr(pred_frames, target)
+        db_anchored = psnr(anchored(pred_frames, last_frame, decoded_last), target)
+        db_copy = psnr(last_frame, target)
+        moving = (last_frame != target).flatten(1).any(1)  # the next frame differs from the last
+        metrics = {
+            "val_psnr": float(db.mean()),
+            "val_psnr_anchored": float(db_anchored.mean()),
+            "val_copy_last_psnr": float(db_copy.mean()),
+            "val_copy_last_decoded_psnr": float(psnr(decoded_last, target).mean()),
+            "val_tokenizer_psnr": float(psnr(self._decode(truth[-1][:, 0]), target).mean()),
+            "val_latent_rmse": float(pyramid_rms(first, [t[:, :1] for t in truth]).mean()),
+            "val_copy_last_rmse": float(pyramid_rms(last, [t[:, :1] for t in truth]).mean()),
+            "val_moving_frac": float(moving.float().mean()),
+        }
+        if moving.any():
+            metrics["val_psnr_moving"] = float(db[moving].mean())
+            metrics["val_psnr_anchored_moving"] = float(db_anchored[moving].mean())
+            metrics["val_copy_last_psnr_moving"] = float(db_copy[moving].mean())
+        if model.cfg.action_conditioned and actions is not None and len(actions) > 1:
+            fact = actions[:, tc - 1 : tc - 1 + chunk]
+            # the chunk of the window half the set away: the windows are spread evenly over the
+            # split, so it lies in another episode or far in time (the adjacent window often
+            # repeats the factual chunk, as behaviour policies hold an action for many steps)
+            neg = fact.roll(max(1, len(fact) // 2), dims=0)
+            valid = (fact - neg).flatten(1).norm(dim=1) > self.cf_delta_a
+            if valid.any():
+                alt = actions.clone()
+                alt[:, tc - 1 : tc - 1 + chunk] = neg
+                out_neg = self._rollout(model, z, alt, chunk, decode=False)
+                d_pos = pyramid_rms(pred, truth)[:, -1]
+                d_neg = pyramid_rms([s.float() for s in out_neg.latents], truth)[:, -1]
+                acc = counterfactual_accuracy(d_pos[valid].cpu(), d_neg[valid].cpu())
+                if acc is not None:
+                    metrics["val_cf_acc"] = acc
+        return metrics
+
+    @torch.no_grad()
+    def sample_fn(self, model, step: int, out_dir: Path) -> None:
+        if self.long is None:
+            return
+        b = self.long
+        z = self._pyramid(model, b)
+        steps = b["frames"].shape[1] - self.context
+        out = self._rollout(model, z, b.get("actions"), steps, decode=True)
+        real = b["frames"].float().numpy() / 255.0  # (B, L, H, W, 3)
+        pred = out.frames.float().cpu().permute(0, 1, 3, 4, 2).numpy()  # (B, H, h, w, 3)
+        pred = np.concatenate([real[:, : self.context], pred], axis=1)
+        rows = [np.concatenate([r, p], axis=1) for r, p in zip(real, pred)]  # GT above, pred below
+        save_video(np.concatenate(rows, axis=2), Path(out_dir) / "rollout", fps=self.fps)

@@ -1,0 +1,288 @@
+"""The training objectives of paper section III, combined as equation (24).
+
+``L = L_Flow + λ_plan L_plan + λ_cf L_cf + λ_noop L_noop + λ_roll L_roll`` (+ the task heads when
+their labels are given). Squared norms ``||.||^2`` are taken as means over elements (a constant
+rescaling absorbed by the weights), so the terms do not grow with the latent size.
+
+- ``L_Flow`` (eq. 9-12): every transition t -> t+1 of the window and every scale in one batched
+  renderer call, the coarser scales of the next frame taken from the encoded ground truth
+  (noised by ``coarse_noise``, the conditioning augmentation, when it is > 0);
+- ``L_plan`` (eq. 8): ``sum_s alpha_s ||g_s(h_{t+1}^s) - sg(Pool_s(z_{t+1}^s))||^2``;
+- ``L_cf`` (eq. 16-17): a hinge between the factual and a counterfactual action under the same
+  ``x_tau``, tau, context and planner state, on ``cf_scales``, masked by the action distance and
+  the pooled latent motion;
+- ``L_noop`` (eq. 18): squared ACVF control residuals (head and blocks) on near-null steps;
+- ``L_roll`` (eq. 23): a truncated K-step rollout, generated with ``roll_ode_steps`` Euler steps
+  with gradients, fed back as stopped-gradient history;
+- rollout-aware history (eq. 22): with ``p_roll > 0`` each history frame r >= 1 is replaced, with
+  probability p_roll, by the model's stopped-gradient one-step prediction of it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+import torch.nn.functional as F
+
+from sampo.world.planner import PlannerCache
+
+
+def _randn(shape, generator, device) -> torch.Tensor:
+    return torch.randn(shape, generator=generator).to(device)
+
+
+def _rand(shape, generator, device) -> torch.Tensor:
+    return torch.rand(shape, generator=generator).to(device)
+
+
+def _mse(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Per-sample mean squared error over all but the first dimension: ``(M,)``."""
+    return (a.float() - b.float()).pow(2).flatten(1).mean(1)
+
+
+def history_windows(z: torch.Tensor, k: int) -> torch.Tensor:
+    """``(B, T, C, H, W) -> (B, T, K, C, H, W)``: frames t-K+1..t (left-padded with frame 0)."""
+    t = z.shape[1]
+    idx = (torch.arange(t).unsqueeze(1) - k + 1 + torch.arange(k).unsqueeze(0)).clamp_min(0)
+    return z[:, idx.to(z.device)]
+
+
+def sample_flow_time(n: tuple[int, ...], mode: str, generator, device) -> torch.Tensor:
+    if mode == "logit_normal":
+        return torch.sigmoid(_randn(n, generator, device))
+    return _rand(n, generator, device)
+
+
+@torch.no_grad()
+def one_step_predictions(model, latents, actions, generator=None, steps: int | None = None):
+    """The model's one-step predictions ``z^_r`` of frames r = 1..T-1 from the ground-truth
+    history (one planner pass, all frames sampled in one batch); frame 0 is kept. Same layout as
+    ``latents``."""
+    cfg = model.cfg
+    b, t = latents[0].shape[:2]
+    m = b * (t - 1)
+    states = model.planner(latents, actions)
+    st = [h[:, : t - 1].reshape(m, -1) for h in states]
+    hist = [history_windows(z, cfg.renderer_history)[:, : t - 1].flatten(0, 1) for z in latents]
+    act = None if actions is None else actions.reshape(m, -1)
+    nxt = model.sample_next(
+        st, hist, act, generator=generator, steps=steps or cfg.roll_ode_steps, solver="euler"
+    )
+    return [
+        torch.cat([z[:, :1], p.view(b, t - 1, *p.shape[1:]).to(z.dtype)], dim=1)
+        for z, p in zip(latents, nxt.latents)
+    ]
+
+
+def mix_history(latents, predictions, p_roll: float, generator=None):
+    """Equation (22): ``z-_r = m_r z_r + (1 - m_r) sg(z^_r)``, ``m_r ~ Bernoulli(1 - p_roll)``,
+    one draw per (clip, frame) shared by all scales; frame 0 always keeps the ground truth."""
+    b, t = latents[0].shape[:2]
+    keep = _rand((b, t), generator, latents[0].device) >= p_roll
+    keep[:, 0] = True
+    m = keep.float().view(b, t, 1, 1, 1)
+    return [m * z + (1 - m) * p.detach() for z, p in zip(latents, predictions)]
+
+
+def _negatives(actions: torch.Tensor, kind: str, generator) -> torch.Tensor | None:
+    """Counterfactual actions ``a~ (B, T-1, A)``: a mismatched step of the same clip, or the
+    same step of another clip of the batch."""
+    b, n, a = actions.shape
+    if kind == "temporal" and n >= 2:
+        shift = torch.randint(1, n, (b, n), generator=generator).to(actions.device)
+        idx = (torch.arange(n, device=actions.device).unsqueeze(0) + shift) % n
+        return actions.gather(1, idx.unsqueeze(-1).expand(b, n, a))
+    if b >= 2:
+        shift = torch.randint(1, b, (b,), generator=generator).to(actions.device)
+        return actions[(torch.arange(b, device=actions.device) + shift) % b]
+    return None
+
+
+def world_model_loss(
+    model,
+    latents: list[torch.Tensor],  # [(B, T, C, H_s, W_s)] ground truth, coarsest first
+    actions: torch.Tensor | None = None,  # (B, T-1, A) centred
+    *,
+    noop_mask: torch.Tensor | None = None,  # (B, T-1) bool: near-null steps (set N of eq. 18)
+    rewards: torch.Tensor | None = None,  # (B, T-1)
+    success: torch.Tensor | None = None,  # (B, T-1) bool / {0, 1}
+    state: torch.Tensor | None = None,  # (B, T, P) proprioception (normalised)
+    p_roll: float = 0.0,
+    rollout_k: int = 0,
+    predicted_history: list[torch.Tensor] | None = None,  # z^ for eq. (22), else sampled
+    omega: Sequence[Sequence[float]] | None = None,  # (K, S) weights omega_{k,s} of eq. (23)
+    generator: torch.Generator | None = None,
+) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    """Equation (24). Returns the total loss and a dict of its (detached) terms.
+
+    ``omega``: the rollout weights omega_{k,s} (the training schedule provides them; default
+    1 / K for every step and scale); ``generator`` makes noise, flow times,
+    negatives and the rollout start reproducible."""
+    cfg = model.cfg
+    model.check_latents(latents)
+    b, t = latents[0].shape[:2]
+    if t < 2:
+        raise ValueError(f"latents: a training window needs T >= 2 frames, got {t}")
+    actions = model.check_actions(actions, (b, t - 1))
+    gt = [z.float() for z in latents]
+    dev, s_n, m = gt[0].device, cfg.num_scales, b * (t - 1)
+    terms: dict[str, torch.Tensor] = {}
+
+    # ---- eq. (22): rollout-aware history
+    hist = gt
+    if p_roll > 0:
+        if predicted_history is None:
+            predicted_history = one_step_predictions(model, gt, actions, generator)
+        else:
+            model.check_latents(predicted_history, "predicted_history")
+        hist = mix_history(gt, [p.float() for p in predicted_history], p_roll, generator)
+
+    # ---- planner, eq. (6)
+    states, cache = model.planner(hist, actions, return_cache=True)  # [(B, T, D)]
+    h_next = [h[:, : t - 1] for h in states]  # h_{t+1}^s for t = 0..T-2
+
+    # ---- L_Flow, eq. (9)-(12)
+    x1 = [z[:, 1:].flatten(0, 1) for z in gt]  # (M, C, H_s, W_s)
+    hwin = [history_windows(z, cfg.renderer_history)[:, : t - 1].flatten(0, 1) for z in hist]
+    target = [model.flow_target(x, hw) for x, hw in zip(x1, hwin)]  # x1, or x1 - z_t (delta)
+    x0 = [_randn(x.shape, generator, dev) for x in x1]
+    tau = sample_flow_time((m, s_n), cfg.tau_sampling, generator, dev)
+    x_tau = [
+        (1 - tau[:, s].view(-1, 1, 1, 1)) * x0[s] + tau[:, s].view(-1, 1, 1, 1) * target[s]
+        for s in range(s_n)
+    ]
+    v_star = [a - b_ for a, b_ in zip(target, x0)]
+    cond = x1
+    if cfg.coarse_noise > 0:  # conditioning augmentation of the coarse-scale condition
+        sigma = cfg.coarse_noise * _rand((m, 1, 1, 1), generator, dev)
+        cond = [x + sigma * _randn(x.shape, generator, dev) for x in x1[:-1]] + [x1[-1]]
+    ctx = [model.render_context(cond[:s], hwin[s], s) for s in range(s_n)]
+    h_flat = torch.stack(h_next, dim=2).flatten(0, 1)  # (M, S, D)
+    a_flat = None if actions is None else actions.reshape(m, -1)
+    out = model.renderer(x_tau, tau, ctx, h_flat, a_flat, list(range(s_n)))
+    err = [_mse(v, vs) for v, vs in zip(out.velocity, v_star)]  # (M,) per scale
+    w = cfg.flow_w()
+    flow = sum(w[s] * err[s].mean() for s in range(s_n)) / s_n
+    terms["flow"] = flow
+    for s in range(s_n):
+        terms[f"flow_s{s}"] = err[s].mean()
+    total = flow
+
+    # ---- L_plan, eq. (7)-(8)
+    if cfg.lambda_plan > 0:
+        pred = model.planner.predict_pooled(h_next)
+        alpha = cfg.plan_w()
+        plan = sum(
+            alpha[s] * _mse(pred[s].flatten(0, 1), model.pool(x1[s], s).detach()).mean()
+            for s in range(s_n)
+        )
+        terms["plan"] = plan
+        total = total + cfg.lambda_plan * plan
+
+    # ---- L_cf, eq. (16)-(17)
+    if cfg.lambda_cf > 0 and actions is not None:
+        neg = _negatives(actions, cfg.cf_negative, generator)
+        if neg is not None:
+            cf, frac = _counterfactual(
+                model, err, x_tau, v_star, tau, ctx, h_flat, actions, neg, gt
+            )
+            terms["cf"], terms["cf_valid_frac"] = cf, frac
+            total = total + cfg.lambda_cf * cf
+
+    # ---- L_noop, eq. (18)
+    if cfg.lambda_noop > 0 and noop_mask is not None and out.control_residual is not None:
+        nm = noop_mask.reshape(m).to(dev).bool()
+        if nm.any():
+            noop = sum(c[nm].float().pow(2).flatten(1).mean(1).mean() for c in out.control_residual)
+            if out.block_control_energy is not None:
+                noop = noop + out.block_control_energy[nm].sum(1).mean()
+            terms["noop"] = noop
+            total = total + cfg.lambda_noop * noop
+
+    # ---- L_roll, eq. (23)
+    if rollout_k > 0 and cfg.lambda_roll > 0:
+        roll = _rollout_loss(model, hist, gt, actions, states, cache, rollout_k, omega, generator)
+        terms["roll"] = roll
+        total = total + cfg.lambda_roll * roll
+
+    # ---- task heads (section III-F), only with labels
+    total = total + _head_losses(model, x1, h_next, a_flat, rewards, success, state, m, terms)
+    terms["total"] = total
+    return total, {k: v.detach() for k, v in terms.items()}
+
+
+def _counterfactual(model, err, x_tau, v_star, tau, ctx, h_flat, actions, neg, gt):
+    """Equations (16)-(17), averaged over the valid (transition, scale) pairs; also returns the
+    fraction of valid pairs."""
+    cfg = model.cfg
+    b, n, _ = actions.shape
+    scales = cfg.cf_scale_list()
+    neg_flat = neg.reshape(b * n, -1)
+    v_neg = model.renderer(
+        [x_tau[s] for s in scales], tau[:, scales], [ctx[s] for s in scales],
+        h_flat[:, scales], neg_flat, scales,
+    ).velocity  # fmt: skip
+    da = (actions - neg).norm(dim=-1).reshape(-1) > cfg.cf_delta_a  # (M,)
+    hinge_sum, valid_sum = 0.0, 0.0
+    for i, s in enumerate(scales):
+        pooled = model.pool(gt[s], s)  # (B, T, D)
+        dz = (pooled[:, 1:] - pooled[:, :-1]).norm(dim=-1).reshape(-1) > cfg.cf_delta_z
+        valid = (da & dz).float()  # eq. (16)
+        e_neg = _mse(v_neg[i], v_star[s])
+        hinge = F.relu(cfg.cf_margin + err[s] - e_neg)  # eq. (17)
+        hinge_sum = hinge_sum + (hinge * valid).sum()
+        valid_sum = valid_sum + valid.sum()
+    cf = hinge_sum / max(float(valid_sum), 1.0)
+    frac = torch.as_tensor(float(valid_sum) / (len(scales) * b * n))
+    return cf, frac
+
+
+def _rollout_loss(model, hist, gt, actions, states, cache: PlannerCache, k_max, omega, generator):
+    """Equation (23): generate frames t0+1..t0+K from the history up to t0, gradients through the
+    current prediction only; generated frames re-enter as stopped-gradient history."""
+    cfg = model.cfg
+    t = gt[0].shape[1]
+    k_max = min(k_max, t - 1)
+    t0 = int(torch.randint(0, t - k_max, (1,), generator=generator))
+    cache = cache.truncate(t0 + 1)
+    st = [h[:, t0] for h in states]  # h_{t0+1}^s
+    frames = [[z[:, j] for j in range(t0 + 1)] for z in hist]
+    if omega is None:
+        omega = [[1.0 / k_max] * cfg.num_scales for _ in range(k_max)]
+    if len(omega) < k_max or any(len(row) != cfg.num_scales for row in omega[:k_max]):
+        raise ValueError(f"omega: need ({k_max}, {cfg.num_scales}) rollout weights")
+    loss = 0.0
+    for k in range(1, k_max + 1):
+        a = None if actions is None else actions[:, t0 + k - 1]
+        hwin = [model.history_frames(f) for f in frames]
+        nxt = model.sample_next(st, hwin, a, generator=generator, steps=cfg.roll_ode_steps,
+                                solver="euler")  # fmt: skip
+        for s in range(cfg.num_scales):
+            target = gt[s][:, t0 + k].detach()
+            loss = loss + omega[k - 1][s] * _mse(nxt.latents[s], target).mean()
+        if k < k_max:
+            sg = [z.detach() for z in nxt.latents]
+            st, cache = model.planner.step(cache, sg, a)
+            for s in range(cfg.num_scales):
+                frames[s].append(sg[s])
+    return loss
+
+
+def _head_losses(model, x1, h_next, a_flat, rewards, success, state, m, terms):
+    cfg, heads = model.cfg, model.heads
+    total = 0.0
+    if heads.reward is not None and rewards is not None:
+        r = heads.reward(x1)
+        terms["reward"] = F.mse_loss(r, rewards.reshape(m).to(r))
+        total = total + cfg.lambda_reward * terms["reward"]
+    if heads.success is not None and success is not None:
+        logit = heads.success(x1)
+        terms["success"] = F.binary_cross_entropy_with_logits(logit, success.reshape(m).to(logit))
+        total = total + cfg.lambda_success * terms["success"]
+    if heads.proprio is not None and state is not None:
+        q = heads.proprio(x1, [h.flatten(0, 1) for h in h_next], a_flat)
+        target = state[:, 1:].reshape(m, -1).to(q)
+        terms["proprio"] = F.mse_loss(q, target)
+        total = total + cfg.lambda_proprio * terms["proprio"]
+    return total

@@ -1,0 +1,111 @@
+"""``save_pretrained`` / ``from_pretrained`` for the world model: a directory holding
+
+- ``world_model.json``: format tag, the :class:`WorldModelConfig`, and the tokenizer it was
+  trained on (``bundled`` in ``tokenizer/`` beside it, or a ``path`` reference, with the
+  tokenizer's fingerprint when it has one);
+- ``world_model.safetensors``: the weights.
+
+Errors name the file and the field. Writes are atomic.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+from sampo import __version__
+from sampo.core.config import ConfigError, load_config
+from sampo.core.io import atomic_save_safetensors, atomic_write_json, load_checked_state, read_json
+from sampo.world.config import WorldModelConfig
+
+CONFIG_FILE = "world_model.json"
+WEIGHTS_FILE = "world_model.safetensors"
+TOKENIZER_DIR = "tokenizer"
+FORMAT = "sampo-world-model/1"
+
+
+def save_pretrained(model, directory, tokenizer=None, tokenizer_ref=None) -> Path:
+    """Write config and weights; bundle ``tokenizer`` (if it has ``save_pretrained``) in
+    ``tokenizer/``, or record ``tokenizer_ref`` (a path) as a reference."""
+    directory = Path(directory)
+    tok: dict = {"bundled": False, "path": None if tokenizer_ref is None else str(tokenizer_ref)}
+    if tokenizer is not None:
+        fp = getattr(tokenizer, "fingerprint", None)
+        tok["fingerprint"] = fp() if callable(fp) else None
+        if hasattr(tokenizer, "save_pretrained"):
+            tokenizer.save_pretrained(directory / TOKENIZER_DIR)
+            tok["bundled"] = True
+    state = {k: v for k, v in model.state_dict().items()}
+    atomic_save_safetensors(state, directory / WEIGHTS_FILE, metadata={"format": FORMAT})
+    atomic_write_json(
+        directory / CONFIG_FILE,
+        {
+            "format": FORMAT,
+            "sampo_version": __version__,
+            "config": dataclasses.asdict(model.cfg),
+            "tokenizer": tok,
+        },
+    )
+    return directory
+
+
+# Config fields added after the first saved models that only shape the training loss: a file
+# written before them loads with the value that reproduces how it was trained.
+TRAINING_ONLY_ADDED: dict[str, object] = {"coarse_noise": 0.0}
+
+
+def read_model_meta(directory) -> dict:
+    path = Path(directory) / CONFIG_FILE
+    meta = read_json(path, what="world-model config")
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        raise ValueError(f"{path}: field 'format' must be {FORMAT!r}")
+    if not isinstance(meta.get("config"), dict):
+        raise ValueError(f"{path}: missing field 'config'")
+    return meta
+
+
+def load_pretrained(directory, device="cpu"):
+
+    from sampo.world.world_model import WorldModel
+
+    directory = Path(directory)
+    meta = read_model_meta(directory)
+    path = directory / CONFIG_FILE
+    # save_pretrained writes every key; a missing one must not fall back to its default silently,
+    # except the training-only options added since the format began (TRAINING_ONLY_ADDED), which
+    # do not change the saved network and read as "off"
+    fields = [f.name for f in dataclasses.fields(WorldModelConfig)]
+    config = {**TRAINING_ONLY_ADDED, **meta["config"]}
+    lacking = sorted(k for k in fields if k not in config)
+    if lacking:
+        raise ValueError(f"{path}: field 'config' lacks keys {lacking}")
+    try:
+        cfg = load_config(WorldModelConfig, base=config)
+    except ConfigError as exc:
+        raise ValueError(f"{path}: field 'config': {exc}") from None
+    model = WorldModel(cfg)
+    load_checked_state(directory / WEIGHTS_FILE, model, "world-model", path)
+    return model.to(device).eval()
+
+
+def load_tokenizer(directory, device="cpu"):
+    """The tokenizer a saved world model was trained on: the bundled copy, else the referenced
+    path; its fingerprint is checked against the one recorded at save time."""
+    from sampo.tokenizer.autoencoder import Tokenizer
+
+    directory = Path(directory)
+    tok = read_model_meta(directory).get("tokenizer") or {}
+    if tok.get("bundled"):
+        where = directory / TOKENIZER_DIR
+    elif tok.get("path"):
+        where = Path(tok["path"])
+    else:
+        raise FileNotFoundError(f"{directory / CONFIG_FILE}: field 'tokenizer' names no tokenizer")
+    tokenizer = Tokenizer.from_pretrained(where, device=device)
+    want = tok.get("fingerprint")
+    if want and tokenizer.fingerprint() != want:
+        raise ValueError(
+            f"{directory / CONFIG_FILE}: field 'tokenizer.fingerprint' {want} does not match the "
+            f"tokenizer in {where} ({tokenizer.fingerprint()})"
+        )
+    return tokenizer

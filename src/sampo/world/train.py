@@ -1,0 +1,224 @@
+"""``sampo train``: the SAMPO++ world model trained with the generic engine on an episode store.
+
+The tokenizer is frozen (paper section III-A). Windows of ``context + horizon`` frames are read
+with their centred actions ā; their base latents f^0 come from the latent cache when one matches
+the tokenizer and the dataset (no encoder in the loop) and are encoded on the fly otherwise. The
+loss is equation (24) (:func:`sampo.world.losses.world_model_loss`), with the self-forcing values
+of the engine's schedule (eq. 22-23): p_roll, and the truncated horizon K on rollout batches.
+
+Run directory: the engine's (config.yaml, log.jsonl, checkpoints/, tensorboard/, samples/,
+metrics.json) plus ``model/``, the trained world model (``WorldModel.from_pretrained``) with the
+tokenizer bundled.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from sampo.core.config import ConfigError, load_config, read_preset
+from sampo.data.store import EpisodeStore
+from sampo.data.windows import WindowDataset
+from sampo.engine.config import TrainConfig
+from sampo.engine.state import StepState, TrainResult
+from sampo.engine.trainer import Trainer
+from sampo.tokenizer.pyramid import build_pyramid
+from sampo.world.config import WorldModelConfig
+from sampo.world.self_forcing import RolloutScheduleConfig, omega_weights, rollout_state
+from sampo.world.world_model import WorldModel
+
+
+@dataclass
+class DataConfig:
+    context: int = 2  # frames of real history a window starts with
+    horizon: int = 6  # frames after the context (a window has context + horizon frames)
+    stride: int = 1  # between window starts
+    split: str = "train"
+    eval_split: str = "val"
+    eval_clips: int = 32  # held-out clips for the periodic CF Acc / one-step PSNR check (0: off)
+    sample_clips: int = 2  # held-out clips rolled out over `horizon` steps for the sample videos
+    cf_chunk: int = 1  # action-chunk length of the periodic CF Acc check (1: eq. 30 as written)
+
+
+@dataclass
+class WorldTrainConfig:
+    model: WorldModelConfig = field(default_factory=WorldModelConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    data: DataConfig = field(default_factory=DataConfig)
+    # the self-forcing schedule of Sec. III-E (eq. 22-23), a pure function of the step
+    rollout: RolloutScheduleConfig = field(default_factory=RolloutScheduleConfig)
+
+    def validate(self) -> None:
+        self.model.validate()
+        self.train.validate()
+        self.rollout.validate()
+        if self.data.context < 1 or self.data.horizon < 1:
+            raise ConfigError("data.context and data.horizon must be >= 1")
+
+
+SECTIONS = ("model", "train", "data", "rollout")
+
+
+def load_world_config(preset: str | None, overrides: list[str] | None = None) -> WorldTrainConfig:
+    """The ``model``, ``train`` and ``data`` sections of a preset, then ``section.key=value``
+    overrides (``model.planner=single``, ``train.steps=500``)."""
+    base: dict[str, Any] = {}
+    if preset:
+        raw = read_preset(preset)
+        base = {k: raw[k] for k in SECTIONS if k in raw and raw[k] is not None}
+        if not base:
+            raise ConfigError(f"preset {preset!r} has none of the sections {SECTIONS}")
+        if "rollout" in (base.get("train") or {}):
+            raise ConfigError(
+                f"preset {preset!r}: train.rollout is now a top-level rollout section"
+            )
+    for item in overrides or []:
+        if item.startswith("train.rollout."):
+            new = item.replace("train.rollout.", "rollout.", 1)
+            raise ConfigError(
+                f"override {item!r}: the self-forcing schedule is rollout.* ({new!r})"
+            )
+        if item.split("=", 1)[0].split(".", 1)[0] not in SECTIONS:
+            raise ConfigError(f"override {item!r}: keys start with one of {SECTIONS}")
+    return load_config(WorldTrainConfig, base=base, overrides=overrides)
+
+
+def _load_tokenizer(path: str | Path):
+    from sampo.tokenizer.autoencoder import Tokenizer
+
+    path = Path(path)
+    if (path / "tokenizer").is_dir():  # a train-tokenizer run directory
+        path = path / "tokenizer"
+    tok = Tokenizer.from_pretrained(path)
+    tok.eval().requires_grad_(False)
+    return tok
+
+
+def _open_cache(cache_dir: str | Path | None, tokenizer, store):
+    """The latent cache if one is given (it must match), else None (on-the-fly encoding)."""
+    if cache_dir is None:
+        return None
+    from sampo.tokenizer.cache import LatentCache
+
+    return LatentCache.open(cache_dir, tokenizer=tokenizer, store=store)
+
+
+def fit_model_config(cfg: WorldModelConfig, tokenizer, store: EpisodeStore) -> WorldModelConfig:
+    """Take the latent geometry from the tokenizer and the action size from the dataset."""
+    meta = store.meta
+    conditioned = cfg.action_conditioned and not meta.action_free
+    upd = {"scales": list(tokenizer.scales), "latent_channels": int(tokenizer.latent_channels)}
+    upd["action_conditioned"] = conditioned
+    if conditioned:
+        upd["action_dim"] = meta.action_dim
+    if not meta.noop_action and cfg.lambda_noop > 0:
+        upd["lambda_noop"] = 0.0  # eq. 24: lambda_noop = 0 without reliable null segments
+    return replace(cfg, **upd)
+
+
+def window_latents(batch: dict[str, Any], tokenizer) -> torch.Tensor:
+    """The base latents f^0 ``(B, L, C, h, w)`` of a batch of windows: from the latent cache when
+    the batch carries them, else the frozen tokenizer encodes its frames."""
+    if "latents" in batch:
+        return batch["latents"].float()
+    frames = batch["frames"]  # (B, L, H, W, 3) uint8
+    with torch.no_grad():
+        f0 = tokenizer.encode(frames.flatten(0, 1)).float()
+    return f0.reshape(*frames.shape[:2], *f0.shape[1:])
+
+
+def make_loss_fn(tokenizer, scales: list[int]):
+    """loss_fn(model, batch, state) for the engine: eq. (24) on one batch of windows."""
+
+    def loss_fn(model: WorldModel, batch: dict[str, Any], state: StepState):
+        pyramid = build_pyramid(window_latents(batch, tokenizer), scales)
+        ro = state.schedule
+        return model.loss(
+            pyramid,
+            batch.get("actions"),
+            noop_mask=batch.get("noop_mask"),
+            rewards=batch.get("rewards") if model.cfg.reward_head else None,
+            success=batch.get("success") if model.cfg.success_head else None,
+            p_roll=ro.p_roll if ro.enabled else 0.0,
+            rollout_k=ro.horizon if (ro.enabled and ro.rollout_batch) else 0,
+            omega=ro.omega if (ro.enabled and ro.rollout_batch) else None,
+        )
+
+    return loss_fn
+
+
+def train_world_model(
+    data: str | Path,
+    out: str | Path,
+    tokenizer: str | Path,
+    cfg: WorldTrainConfig | None = None,
+    cache: str | Path | None = None,
+    eval_fn=None,
+    sample_fn=None,
+) -> TrainResult:
+    """Train a world model on the store ``data`` with the frozen tokenizer at ``tokenizer``.
+
+    ``cache``: a latent cache of this tokenizer and dataset (``sampo encode``); without one the
+    frames are encoded on the fly. Returns the engine's result; the model is saved in out/model.
+    """
+    cfg = cfg or WorldTrainConfig()
+    store = EpisodeStore.open(data)
+    tok = _load_tokenizer(tokenizer)
+    latents = _open_cache(cache, tok, store)
+    cfg = replace(cfg, model=fit_model_config(cfg.model, tok, store))
+    cfg.validate()
+    ro = cfg.rollout
+    omega_weights(1, ro, cfg.model.num_scales)  # checks omega_scale against the model's scales
+    if len(ro.omega_scale) == 1:
+        ro.omega_scale = list(ro.omega_scale) * cfg.model.num_scales
+    d = cfg.data
+    dataset = WindowDataset(
+        store, d.split, d.context, d.horizon, stride=d.stride,
+        latents=latents, load_frames=latents is None,
+    )  # fmt: skip
+    if len(dataset) == 0:
+        raise ValueError(
+            f"{data}: no training window of {d.context + d.horizon} frames in split {d.split!r}"
+        )
+    if d.eval_clips > 0 and (eval_fn is None or sample_fn is None):
+        if store.episode_ids(d.eval_split):
+            from sampo.world.checks import WorldEval
+
+            checks = WorldEval(
+                store, tok, d.eval_split, d.context, d.horizon, clips=d.eval_clips,
+                sample_clips=d.sample_clips, latents=latents, cf_chunk=d.cf_chunk,
+                seed=cfg.train.seed,
+            )  # fmt: skip
+            eval_fn = eval_fn or checks.eval_fn
+            sample_fn = sample_fn or (checks.sample_fn if d.sample_clips > 0 else None)
+        else:
+            print(f"[train] {data}: no {d.eval_split!r} episodes, so no held-out checks")
+    torch.manual_seed(cfg.train.seed)
+    model = WorldModel(cfg.model)
+    trainer = Trainer(
+        model,
+        make_loss_fn(tok, list(cfg.model.scales)),
+        dataset,
+        out,
+        cfg.train,
+        eval_fn=eval_fn,
+        sample_fn=sample_fn,
+        schedule_fn=lambda step: rollout_state(step, ro, cfg.train.seed),
+        extra_config={
+            "model": asdict(cfg.model),
+            "rollout": asdict(ro),
+            "data": {
+                **asdict(d),
+                "dir": str(Path(data).resolve()),
+                "cache": None if cache is None else str(Path(cache).resolve()),
+            },
+            "tokenizer": str(Path(tokenizer).resolve()),
+        },
+    )
+    result = trainer.fit()
+    if trainer.is_main and result.status == "completed":
+        trainer.eval_model().save_pretrained(Path(out) / "model", tokenizer=tok)
+    return result

@@ -1,0 +1,42 @@
+"""Sample rollouts are saved as mp4 (imageio-ffmpeg) or, without it, as GIF."""
+
+from __future__ import annotations
+
+import imageio.v3 as iio
+import numpy as np
+import pytest
+
+from sampo.core import media as video
+
+
+def _frames(t=6, h=20, w=24):
+    rng = np.random.default_rng(0)
+    return (rng.random((t, h, w, 3)) * 255).astype(np.uint8)
+
+
+@pytest.mark.skipif(not video.mp4_available(), reason="imageio-ffmpeg not installed")
+def test_mp4_keeps_every_frame_and_the_size(tmp_path):
+    path = video.save_video(_frames(), tmp_path / "rollout.gif", fps=5)
+    assert path.suffix == ".mp4"
+    back = np.stack(list(iio.imiter(path)))
+    assert back.shape == (6, 20, 24, 3)
+
+
+def test_gif_fallback_is_exact(tmp_path, monkeypatch):
+    monkeypatch.setattr(video, "mp4_available", lambda: False)
+    frames = _frames()
+    frames[:] = frames[:, :1, :1]  # few colours: GIF quantisation is lossless here
+    path = video.save_video(frames, tmp_path / "rollout.mp4", fps=5)
+    assert path.suffix == ".gif" and not list(tmp_path.glob(".*"))  # no temporary left
+    back = np.stack(list(iio.imiter(path)))[..., :3]
+    assert back.shape == frames.shape and np.array_equal(back, frames)
+
+
+def test_float_frames_and_bad_input(tmp_path, monkeypatch):
+    monkeypatch.setattr(video, "mp4_available", lambda: False)
+    path = video.save_video(np.full((3, 8, 8, 3), 0.5), tmp_path / "grey")
+    assert np.stack(list(iio.imiter(path)))[0, 0, 0, 0] == 128
+    with pytest.raises(ValueError, match="NaN"):
+        video.save_video(np.full((3, 8, 8, 3), np.nan), tmp_path / "bad")
+    with pytest.raises(ValueError, match="frames must be"):
+        video.save_video(np.zeros((8, 8, 3, 2)), tmp_path / "bad")

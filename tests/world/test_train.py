@@ -1,0 +1,131 @@
+"""``sampo train``: the world model trained by the engine on an episode store with a frozen
+tokenizer, from the latent cache or with on-the-fly encoding, with held-out checks and samples."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from sampo.cli import main
+from sampo.core.config import ConfigError
+from sampo.data.store import EpisodeStore
+from sampo.tokenizer.cache import encode_dataset
+from sampo.world import WorldModel
+from sampo.world.persist import load_tokenizer
+from sampo.world.train import load_world_config, train_world_model
+from tests.helpers.tiny_world import TINY_MODEL, tiny_tokenizer, write_square_store
+
+TINY = [f"model.{o}" for o in TINY_MODEL] + [
+    "train.steps=4",
+    "train.batch_size=2",
+    "train.warmup_steps=1",
+    "train.log_every=1",
+    "train.eval_every=2",
+    "train.sample_every=4",
+    "train.tensorboard=false",
+    "train.progress=false",
+    "train.precision=fp32",
+    "data.context=2",
+    "data.horizon=3",
+    "data.eval_split=test",
+    "data.eval_clips=4",
+    "data.cf_chunk=2",
+]
+
+
+@pytest.fixture(scope="module")
+def world(tmp_path_factory):
+    root = tmp_path_factory.mktemp("world")
+    data = write_square_store(root / "data", episodes=5, length=16)
+    tok = tiny_tokenizer()
+    tok.save_pretrained(root / "tok")
+    torch.set_num_threads(1)
+    with torch.inference_mode():
+        encode_dataset(tok, EpisodeStore.open(data), root / "latents", progress=False)
+    return root
+
+
+def _log(run, kind):
+    rows = [json.loads(x) for x in (run / "log.jsonl").read_text().splitlines()]
+    return [r for r in rows if r.get("kind") == kind]
+
+
+def test_train_command_writes_a_loadable_model_with_its_tokenizer(world, capsys):
+    run = world / "run-cache"
+    rc = main(["train", "--data", str(world / "data"), "--tokenizer", str(world / "tok"),
+               "--cache", str(world / "latents"), "--out", str(run), *TINY])  # fmt: skip
+    assert rc == 0
+    assert json.loads(capsys.readouterr().out)["status"] == "completed"
+    model = WorldModel.from_pretrained(run / "model")
+    assert load_tokenizer(run / "model").fingerprint() == tiny_tokenizer().fingerprint()
+    assert model.cfg.action_dim == 2 and list(model.cfg.scales) == [1, 2, 4, 8]
+    train = _log(run, "train")
+    assert len(train) == 4 and all(r["flow"] > 0 for r in train)
+    evals = _log(run, "eval")
+    assert [e["step"] for e in evals] == [2, 4]
+    keys = {"val_psnr", "val_copy_last_psnr", "val_latent_rmse", "val_copy_last_rmse"}
+    assert keys <= set(evals[-1]) and 0 <= evals[-1].get("val_cf_acc", 50) <= 100
+    assert list((run / "samples").glob("step_*/rollout.*"))
+    saved = json.loads((run / "metrics.json").read_text())
+    assert saved["status"] == "completed" and saved["step"] == 4
+
+
+def test_cache_and_on_the_fly_encoding_train_alike(world):
+    cfg = load_world_config(None, [*TINY, "train.eval_every=0", "train.sample_every=0",
+                                   "data.eval_clips=0"])  # fmt: skip
+    a = train_world_model(world / "data", world / "a", world / "tok", cfg, cache=world / "latents")
+    b = train_world_model(world / "data", world / "b", world / "tok", cfg, cache=None)
+    # the cache holds the tokenizer's encoding in float16: the same run up to that rounding
+    assert a.final_loss == pytest.approx(b.final_loss, rel=1e-2)
+
+
+def test_rollout_aware_schedule_reaches_the_loss(world):
+    over = [*TINY, "train.eval_every=0", "train.sample_every=0", "data.eval_clips=0",
+            "rollout.enabled=true", "rollout.rollout_prob=1.0",
+            "rollout.p_roll_end=0.5", "rollout.anneal_steps=1",
+            "rollout.k_max=2", "rollout.k_ramp_steps=1"]  # fmt: skip
+    train_world_model(world / "data", world / "roll", world / "tok", load_world_config(None, over),
+                      cache=world / "latents")  # fmt: skip
+    last = _log(world / "roll", "train")[-1]
+    assert last["p_roll"] == 0.5 and last["K"] == 2 and last["roll"] > 0
+
+
+def test_config_typos_are_refused_before_any_work(world, capsys):
+    out = world / "typo"
+    rc = main(["train", "--data", str(world / "data"), "--tokenizer", str(world / "tok"),
+               "--out", str(out), "model.planer=multi"])  # fmt: skip
+    assert rc == 2 and "planer" in capsys.readouterr().err and not out.exists()
+    with pytest.raises(ConfigError, match="keys start with one of"):
+        load_world_config(None, ["steps=3"])
+    with pytest.raises(ConfigError, match="omega_scale"):
+        cfg = load_world_config(None, [*TINY, "rollout.enabled=true",
+                                       "rollout.omega_scale=[1.0,1.0]"])  # fmt: skip
+        train_world_model(world / "data", world / "omega", world / "tok", cfg)
+
+
+def test_one_step_checks_split_off_the_windows_in_which_nothing_moves(world):
+    """Copy-last is exact (the 100 dB cap) where the next frame repeats the last context frame;
+    the *_moving metrics are the same comparison on the other windows, and their share is the
+    share of windows whose next frame differs."""
+    from sampo.data.windows import WindowDataset
+    from sampo.metrics.frames import PSNR_CAP_DB
+    from sampo.world.checks import WorldEval
+    from tests.helpers.tiny_world import tiny_model
+
+    store = EpisodeStore.open(world / "data")
+    windows = WindowDataset(store, "test", 2, 1)
+    same = [
+        bool((w["frames"][2] == w["frames"][1]).all())
+        for w in map(windows.__getitem__, range(len(windows)))
+    ]
+    assert 0 < sum(same) < len(same)  # the fixture has both kinds
+    checks = WorldEval(store, tiny_tokenizer(), "test", 2, 1, clips=len(windows))
+    m = checks.eval_fn(tiny_model(), 0)
+    assert m["val_moving_frac"] == pytest.approx(1 - sum(same) / len(same))
+    static = sum(same) / len(same)
+    assert m["val_copy_last_psnr"] == pytest.approx(
+        static * PSNR_CAP_DB + (1 - static) * m["val_copy_last_psnr_moving"], rel=1e-5
+    )
+    assert m["val_copy_last_psnr_moving"] < PSNR_CAP_DB

@@ -1,0 +1,89 @@
+"""Shared helpers of the world-model tests: a tiny config, random latent pyramids, and a way to
+move every weight off its (partly zero) initialisation so that tests cannot pass vacuously."""
+
+from __future__ import annotations
+
+import torch
+
+from sampo.tokenizer.pyramid import build_pyramid
+from sampo.world import WorldModel, WorldModelConfig
+
+SCALES = [1, 2, 4, 8]
+
+
+def tiny_config(**overrides) -> WorldModelConfig:
+    base = dict(
+        scales=list(SCALES),
+        latent_channels=4,
+        action_dim=2,
+        planner_dim=32,
+        planner_depth=2,
+        planner_heads=2,
+        renderer_dim=32,
+        renderer_depth=2,
+        renderer_heads=2,
+        action_embed_dim=16,
+        mask_hidden=8,
+        head_hidden=16,
+        max_history=4,
+        ode_steps=[2, 2, 2, 2],
+        inference_dtype="float32",
+    )
+    base.update(overrides)
+    cfg = WorldModelConfig(**base)
+    cfg.validate()
+    return cfg
+
+
+def tiny_model(seed: int = 0, **overrides) -> WorldModel:
+    torch.manual_seed(seed)
+    return WorldModel(tiny_config(**overrides))
+
+
+def pyramid(b: int, t: int, channels: int = 4, seed: int = 0) -> list[torch.Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    return build_pyramid(torch.randn(b, t, channels, SCALES[-1], SCALES[-1], generator=g), SCALES)
+
+
+def actions(b: int, t: int, dim: int = 2, seed: int = 1) -> torch.Tensor:
+    g = torch.Generator().manual_seed(seed)
+    return torch.rand(b, t, dim, generator=g) * 2 - 1
+
+
+@torch.no_grad()
+def perturb(model: torch.nn.Module, std: float = 0.1, seed: int = 0) -> torch.nn.Module:
+    """Add noise to every parameter, including the zero-initialised gates and eta_s."""
+    g = torch.Generator().manual_seed(seed)
+    for p in model.parameters():
+        p.add_(torch.randn(p.shape, generator=g) * std)
+    return model
+
+
+def train_steps(model: WorldModel, n: int, b: int = 3, t: int = 4, lr: float = 1e-2, **loss_kw):
+    """A few optimiser steps on random data with random (non-zero) actions."""
+    opt = torch.optim.Adam(model.parameters(), lr=lr)
+    lat, act = pyramid(b, t, model.cfg.latent_channels, seed=5), actions(b, t - 1, seed=6)
+    g = torch.Generator().manual_seed(0)
+    for _ in range(n):
+        loss, _ = model.loss(lat, act if model.cfg.action_conditioned else None, generator=g,
+                             **loss_kw)  # fmt: skip
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    return model
+
+
+class PoolTokenizer:
+    """Stand-in for sampo.tokenizer: ``encode`` 8x8 average pooling of 64x64 frames to 8x8, first
+    ``channels`` of (RGB, mean), centred; ``decode`` nearest upsampling."""
+
+    scales = tuple(SCALES)
+
+    def encode(self, frames) -> torch.Tensor:
+        x = torch.as_tensor(frames).float().permute(0, 3, 1, 2) / 255.0  # (N, 3, 64, 64)
+        x = torch.nn.functional.avg_pool2d(x, 8)
+        return torch.cat([x, x.mean(1, keepdim=True)], dim=1) * 4 - 2  # (N, 4, 8, 8)
+
+    def decode(self, f0: torch.Tensor) -> torch.Tensor:
+        x = (f0[:, :3] + 2) / 4
+        return torch.nn.functional.interpolate(x, scale_factor=8, mode="nearest").clamp(0, 1)
