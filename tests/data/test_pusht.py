@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from sampo.cli import main
+from sampo.data.actions import ActionNormalizer
 from sampo.data.pusht import CollectConfig, collect_pusht
 from sampo.data.store import EpisodeStore
 
@@ -69,6 +70,7 @@ def test_content_follows_the_next_state_convention(collected):
     store = EpisodeStore.open(out, verify=True)
     assert summary["episodes"] == 3 and summary["frames"] == 3 * 41
     assert store.meta.noop_action == [0.0, 0.0] and store.meta.noop_source == "explicit"
+    holds, near_null = [], []
     for i in store.indices:
         ep = store.episode(i)
         assert ep.frames.shape == (41, 64, 64, 3) and ep.actions.shape == (40, 2)
@@ -77,7 +79,13 @@ def test_content_follows_the_next_state_convention(collected):
         np.testing.assert_allclose(ep.actions + ep.state[:-1], ep.actions_raw, atol=1e-3)
         assert np.abs(ep.actions).max() <= 100.0
         hold = np.asarray(ep.extras["policy"]) == 3
-        assert np.all(ep.actions[hold] == 0)
+        # hold commands are near-null but not exactly zero (a real controller's jitter), so the
+        # no-op residual of ACVF is not zero by construction on them
+        assert np.all(np.abs(ep.actions[hold]) < 2.5) and np.all(ep.actions[hold] != 0)
+        holds.append(hold)
+        near_null.append(ActionNormalizer.from_meta(store.meta).noop_mask(ep.actions))
+    holds, near_null = np.concatenate(holds), np.concatenate(near_null)
+    assert holds.any() and near_null[holds].mean() > 0.9  # inside the near-null tolerance
     share = summary["policy_share"]
     assert set(share) == {"random", "pusher", "noisy_pusher", "hold"}
     assert 0 < summary["noop_share"] < 1 and summary["contact_share"] > 0

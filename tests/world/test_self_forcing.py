@@ -11,15 +11,14 @@ import torch
 from sampo.core.config import ConfigError, load_config
 from sampo.engine import TrainConfig
 from sampo.engine.optim import lr_factor
+from sampo.world.losses import mix_history
 from sampo.world.self_forcing import (
     RolloutScheduleConfig,
     is_rollout_batch,
-    mix_history,
     omega_weights,
     p_roll,
     rollout_horizon,
     rollout_state,
-    self_forcing_mask,
 )
 from sampo.world.train import load_world_config
 
@@ -98,27 +97,18 @@ def test_omega_weights_per_scale_and_horizon():
         omega_weights(2, normed, num_scales=3)
 
 
-def test_self_forcing_mask_keeps_ground_truth_with_probability_one_minus_p_roll():
+def test_mix_history_keeps_ground_truth_with_probability_one_minus_p_roll_with_sg():
     g = torch.Generator().manual_seed(0)
-    keep = self_forcing_mask((200, 50), 0.3, generator=g)
-    assert keep.dtype == torch.bool
-    assert abs(keep.float().mean().item() - 0.7) < 0.01
-    assert self_forcing_mask((4, 5), 0.0).all()
-    assert not self_forcing_mask((4, 5), 1.0).any()
-
-
-def test_mix_history_takes_predictions_with_stopped_gradient():
-    z = torch.randn(2, 3, 4, 2, 2, requires_grad=True)  # (B, T, C, H, W)
-    z_hat = torch.randn(2, 3, 4, 2, 2, requires_grad=True)
-    keep = torch.tensor([[True, False, True], [False, False, True]])
-    mixed = mix_history(z, z_hat, keep)
-    for b in range(2):
-        for t in range(3):
-            expected = z[b, t] if keep[b, t] else z_hat[b, t]
-            assert torch.equal(mixed[b, t], expected)
+    z = torch.zeros(400, 50, 1, 1, 1, requires_grad=True)  # (B, T, C, H, W): truth 0
+    z_hat = torch.ones(400, 50, 1, 1, 1, requires_grad=True)  # predictions 1
+    (mixed,) = mix_history([z], [z_hat], 0.3, generator=g)
+    taken = mixed[:, 1:].detach().flatten()
+    assert abs(taken.mean().item() - 0.3) < 0.01  # a prediction replaces a frame w.p. p_roll
+    assert torch.equal(mixed[:, 0].detach(), z[:, 0].detach())  # frame 0 always keeps the truth
     mixed.sum().backward()
     assert z_hat.grad is None  # sg(z_hat): no gradient through the reused prediction
-    assert torch.equal(z.grad[:, :, 0, 0, 0], keep.float())
+    assert torch.equal(z.grad.flatten(1)[:, 1:], 1 - taken.view(400, 49))
+    assert mix_history([z], [z_hat], 0.0)[0].detach().eq(0).all()
 
 
 def test_train_config_validates_and_names_the_bad_key():

@@ -60,6 +60,10 @@ class CollectConfig:
     workers: int = 2  # 0 collects in this process
     segment_min: int = 8
     segment_max: int = 30
+    # std (simulator pixels) of the hold policy's command jitter: a real controller's command is
+    # never exactly zero; at 0.5 px nearly all hold steps stay within the near-null tolerance
+    # (noop_tolerance 0.02 of the normalised range = 2 px)
+    hold_jitter: float = 0.5
     weights: PolicyWeights = field(default_factory=PolicyWeights)
     val_fraction: float = 0.1
     test_fraction: float = 0.1
@@ -74,6 +78,8 @@ class CollectConfig:
         w = asdict(self.weights)
         if any(v < 0 for v in w.values()) or sum(w.values()) <= 0:
             raise ConfigError(f"weights must be >= 0 with a positive sum, got {w}")
+        if self.hold_jitter < 0:
+            raise ConfigError(f"hold_jitter must be >= 0, got {self.hold_jitter}")
         if self.workers < 0:
             raise ConfigError("workers must be >= 0")
 
@@ -125,7 +131,7 @@ def rollout_episode(cfg: CollectConfig, index: int) -> dict[str, np.ndarray]:
     for _ in range(cfg.steps):
         if left == 0:
             pid = int(rng.choice(len(names), p=w))
-            policy = make_policy(names[pid], rng)
+            policy = make_policy(names[pid], rng, cfg.hold_jitter)
             left = int(rng.integers(cfg.segment_min, cfg.segment_max + 1))
         left -= 1
         scene = _scene(env)

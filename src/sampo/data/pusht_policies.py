@@ -7,7 +7,10 @@ from the agent's current position to its PD target, so the zero command means "h
 - ``pusher``: a scripted pusher that goes behind the T block (relative to the goal) and pushes it
   toward the goal;
 - ``noisy_pusher``: the pusher with Gaussian noise on its command;
-- ``hold``: the no-op command (stationary segments).
+- ``hold``: the no-op command (stationary segments), with the small jitter a real controller's
+  command carries (N(0, jitter^2) per axis, in simulator pixels; a_null stays 0). Without it,
+  every near-null step would be exactly zero, where ACVF's residual vanishes by construction and
+  the no-op metrics (eq. 18, 32) would measure nothing.
 
 An episode is a sequence of segments, each run by one policy drawn by weight, so that every
 episode mixes free motion, contact-rich pushes and stationary segments.
@@ -86,11 +89,16 @@ class Pusher:
 
 
 class Hold:
+    def __init__(self, rng: np.random.Generator, jitter: float = 0.0) -> None:
+        self.rng, self.jitter = rng, float(jitter)
+
     def __call__(self, s: SceneState) -> np.ndarray:
-        return np.zeros(2)
+        if self.jitter <= 0:
+            return np.zeros(2)
+        return self.rng.normal(0.0, self.jitter, size=2)
 
 
-def make_policy(name: str, rng: np.random.Generator):
+def make_policy(name: str, rng: np.random.Generator, hold_jitter: float = 0.0):
     if name == "random":
         return RandomMotion(rng)
     if name == "pusher":
@@ -98,5 +106,5 @@ def make_policy(name: str, rng: np.random.Generator):
     if name == "noisy_pusher":
         return Pusher(rng, noise=25.0)
     if name == "hold":
-        return Hold()
+        return Hold(rng, hold_jitter)
     raise ValueError(f"unknown behaviour policy {name!r}; choose from {POLICIES}")

@@ -96,6 +96,13 @@ class WorldModelConfig:
     lambda_plan: float = 0.1
     lambda_cf: float = 0.1
     lambda_noop: float = 0.1
+    # L_noop (eq. 18) also on synthetic near-null actions: at a random noop_perturb_frac of the
+    # transitions, the centred action is replaced by u ~ U(-noop_perturb, noop_perturb)^A (a
+    # near-null command around a_null, never exactly zero) in one extra renderer pass at the
+    # same x_tau, tau, context and planner state. An exact zero action has a zero ACVF residual
+    # by construction, so only non-zero near-null commands teach the branch to stay quiet.
+    noop_perturb: float = 0.02  # half-width in centred, normalised action units (0: off)
+    noop_perturb_frac: float = 0.125
     lambda_roll: float = 0.5
     cf_scales: list[int] = field(default_factory=list)  # 0-based; default: all but the finest
     cf_negative: str = "temporal"  # temporal (mismatched step, same clip) | in_batch
@@ -184,6 +191,8 @@ class WorldModelConfig:
         need(self.roll_ode_steps >= 1, "roll_ode_steps", "must be >= 1")
         need(all(0 <= s < n for s in self.cf_scales), "cf_scales", f"indices must be in [0, {n})")
         need(self.coarse_noise >= 0, "coarse_noise", "must be >= 0")
+        need(self.noop_perturb >= 0, "noop_perturb", "must be >= 0")
+        need(0 <= self.noop_perturb_frac <= 1, "noop_perturb_frac", "must be in [0, 1]")
         for key in ("lambda_plan", "lambda_cf", "lambda_noop", "lambda_roll", "cf_margin"):
             need(getattr(self, key) >= 0, key, "must be >= 0")
         need(self.proprio_dim >= 0, "proprio_dim", "must be >= 0")

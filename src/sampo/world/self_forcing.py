@@ -1,7 +1,5 @@
-"""Training schedules as pure functions of the optimiser step: learning rate and self-forcing.
+"""The self-forcing schedule of Sec. III-E as a pure function of the optimiser step.
 
-* ``lr_factor``: linear warm-up, then cosine decay (Sec. IV, implementation details: AdamW,
-  5k-step warm-up followed by cosine decay).
 * Rollout-aware training (Sec. III-E): scheduled self-forcing. ``p_roll(step)`` is the
   probability of replacing a ground-truth history latent by a stopped-gradient prediction (eq. 22),
   annealed over training; a batch is rollout-aware with a fixed probability
@@ -10,8 +8,8 @@
   ``enabled=False`` is the teacher-forced ablation: p_roll = 0, no rollout batches.
 
 Every value depends only on (config, step, seed), never on hidden state: a resumed run and every
-rank of a distributed run see the same schedule. ``self_forcing_mask`` and ``mix_history`` are the
-two tensor operations of eq. 22 for the loss that consumes these values.
+rank of a distributed run see the same schedule. The tensor operation of eq. 22 that consumes these
+values is :func:`sampo.world.losses.mix_history`.
 """
 
 from __future__ import annotations
@@ -20,7 +18,6 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-import torch
 
 from sampo.core.config import ConfigError
 
@@ -153,22 +150,3 @@ def rollout_state(step: int, cfg: RolloutScheduleConfig, seed: int) -> RolloutSt
         horizon=horizon,
         omega=omega_weights(horizon, cfg),
     )
-
-
-def self_forcing_mask(
-    shape: tuple[int, ...],
-    p_roll_value: float,
-    generator: torch.Generator | None = None,
-    device: torch.device | str | None = None,
-) -> torch.Tensor:
-    """m_r ~ Bernoulli(1 - p_roll) of eq. 22, e.g. ``shape=(B, T)``: True keeps ground truth."""
-    u = torch.rand(shape, generator=generator, device=device)
-    return u >= p_roll_value
-
-
-def mix_history(z: torch.Tensor, z_hat: torch.Tensor, keep: torch.Tensor) -> torch.Tensor:
-    """Eq. 22: z_bar = m z + (1 - m) sg(z_hat). ``keep`` (B, T) broadcasts over z (B, T, ...)."""
-    if z.shape != z_hat.shape:
-        raise ValueError(f"mix_history: z {tuple(z.shape)} and z_hat {tuple(z_hat.shape)} differ")
-    m = keep.to(z.dtype).reshape(*keep.shape, *([1] * (z.dim() - keep.dim())))
-    return m * z + (1.0 - m) * z_hat.detach()

@@ -4,7 +4,8 @@ The tokenizer is frozen (paper section III-A). Windows of ``context + horizon`` 
 with their centred actions ā; their base latents f^0 come from the latent cache when one matches
 the tokenizer and the dataset (no encoder in the loop) and are encoded on the fly otherwise. The
 loss is equation (24) (:func:`sampo.world.losses.world_model_loss`), with the self-forcing values
-of the engine's schedule (eq. 22-23): p_roll, and the truncated horizon K on rollout batches.
+of the self-forcing schedule (eq. 22-23), both only on rollout-aware batches as the paper bounds
+their cost (section III-E): the history mixing with p_roll, and the truncated horizon K.
 
 Run directory: the engine's (config.yaml, log.jsonl, checkpoints/, tensorboard/, samples/,
 metrics.json) plus ``model/``, the trained world model (``WorldModel.from_pretrained``) with the
@@ -136,15 +137,16 @@ def make_loss_fn(tokenizer, scales: list[int]):
     def loss_fn(model: WorldModel, batch: dict[str, Any], state: StepState):
         pyramid = build_pyramid(window_latents(batch, tokenizer), scales)
         ro = state.schedule
+        rollout_batch = ro.enabled and ro.rollout_batch  # eq. 22-23 only on these batches
         return model.loss(
             pyramid,
             batch.get("actions"),
             noop_mask=batch.get("noop_mask"),
             rewards=batch.get("rewards") if model.cfg.reward_head else None,
             success=batch.get("success") if model.cfg.success_head else None,
-            p_roll=ro.p_roll if ro.enabled else 0.0,
-            rollout_k=ro.horizon if (ro.enabled and ro.rollout_batch) else 0,
-            omega=ro.omega if (ro.enabled and ro.rollout_batch) else None,
+            p_roll=ro.p_roll if rollout_batch else 0.0,
+            rollout_k=ro.horizon if rollout_batch else 0,
+            omega=ro.omega if rollout_batch else None,
         )
 
     return loss_fn
