@@ -50,15 +50,10 @@ def quickstart(
 ) -> dict[str, Any]:
     """Run the whole pipeline into ``out``; returns (and writes to OUT/quickstart.json) the results
     of each stage."""
-    from sampo.data.pusht import collect_pusht
-    from sampo.data.store import EpisodeStore
-    from sampo.data.summary import format_summary
     from sampo.evaluation.evaluate import EvalOptions, evaluate
     from sampo.evaluation.protocols import get_protocol
-    from sampo.tokenizer.autoencoder import Tokenizer
-    from sampo.tokenizer.cache import EncodeConfig, encode_dataset
+    from sampo.tokenizer.cache import EncodeConfig
     from sampo.tokenizer.config import TokenizerTrainConfig
-    from sampo.tokenizer.train import train_tokenizer
     from sampo.world.train import load_world_config, train_world_model
 
     out = Path(out)
@@ -80,28 +75,7 @@ def quickstart(
     def banner(text: str) -> None:
         print(f"\n== quickstart: {text}", flush=True)
 
-    t = time.time()
-    banner(f"1/5 collect {collect_cfg.episodes} PushT episodes -> {out / 'data'}")
-    summary = collect_pusht(out / "data", collect_cfg, progress=progress)
-    print(format_summary(summary))
-    stage("data", t, summary)
-
-    t = time.time()
-    banner(f"2/5 train the tokenizer -> {out / 'tokenizer'}")
-    tok_metrics = train_tokenizer(out / "data", out / "tokenizer", tok_cfg, progress=progress)
-    print(f"tokenizer: held-out PSNR {tok_metrics['psnr']:.2f} dB, SSIM {tok_metrics['ssim']:.4f}")
-    stage("tokenizer", t, tok_metrics)
-
-    t = time.time()
-    banner(f"3/5 encode the latent cache -> {out / 'latents'}")
-    import torch
-
-    tokenizer = Tokenizer.from_pretrained(out / "tokenizer" / "tokenizer")
-    store = EpisodeStore.open(out / "data")
-    with torch.inference_mode():
-        cache = encode_dataset(tokenizer, store, out / "latents", enc_cfg.batch_size,
-                               progress=progress)  # fmt: skip
-    stage("latents", t, {k: cache.header.get(k) for k in ("frames", "frames_per_second")})
+    cache = _build(out, collect_cfg, tok_cfg, enc_cfg, progress, banner, stage)
 
     t = time.time()
     banner(f"4/5 train the world model -> {out / 'world'}")
@@ -150,3 +124,57 @@ def one_step_check(out: Path, data_cfg, cache) -> dict[str, float]:
                        cf_chunk=data_cfg.cf_chunk)  # fmt: skip
     with torch.no_grad():
         return checks.eval_fn(model, 0)
+
+
+def _build(out: Path, collect_cfg, tok_cfg, enc_cfg, progress: bool, banner, stage):
+    """Stages 1-3 (data, tokenizer, latent cache) into ``out``; returns the latent cache.
+    ``banner(text)`` announces a stage, ``stage(name, started, result)`` records a finished one."""
+    import torch
+
+    from sampo.data.pusht import collect_pusht
+    from sampo.data.store import EpisodeStore
+    from sampo.data.summary import format_summary
+    from sampo.tokenizer.autoencoder import Tokenizer
+    from sampo.tokenizer.cache import encode_dataset
+    from sampo.tokenizer.train import train_tokenizer
+
+    t = time.time()
+    banner(f"1/5 collect {collect_cfg.episodes} PushT episodes -> {out / 'data'}")
+    summary = collect_pusht(out / "data", collect_cfg, progress=progress)
+    print(format_summary(summary))
+    stage("data", t, summary)
+
+    t = time.time()
+    banner(f"2/5 train the tokenizer -> {out / 'tokenizer'}")
+    tok_metrics = train_tokenizer(out / "data", out / "tokenizer", tok_cfg, progress=progress)
+    print(f"tokenizer: held-out PSNR {tok_metrics['psnr']:.2f} dB, SSIM {tok_metrics['ssim']:.4f}")
+    stage("tokenizer", t, tok_metrics)
+
+    t = time.time()
+    banner(f"3/5 encode the latent cache -> {out / 'latents'}")
+    tokenizer = Tokenizer.from_pretrained(out / "tokenizer" / "tokenizer")
+    store = EpisodeStore.open(out / "data")
+    with torch.inference_mode():
+        cache = encode_dataset(tokenizer, store, out / "latents", enc_cfg.batch_size,
+                               progress=progress)  # fmt: skip
+    stage("latents", t, {k: cache.header.get(k) for k in ("frames", "frames_per_second")})
+    return cache
+
+
+def build_inputs(out: str | Path, preset: str = PRESET, progress: bool = True) -> dict[str, Path]:
+    """The data, tokenizer and latent cache of the quickstart (stages 1-3) into ``out``, resumable:
+    what other pipelines (``sampo reproduce table5``) share between their runs."""
+    from sampo.tokenizer.cache import EncodeConfig
+    from sampo.tokenizer.config import TokenizerTrainConfig
+
+    out = Path(out)
+    raw = read_preset(preset)
+    collect_cfg = _collect_config(raw, None, None)
+    tok_cfg = load_config(TokenizerTrainConfig, preset=preset, section="tokenizer")
+    enc_cfg = load_config(EncodeConfig, base=dict(raw.get("encode") or {}))
+
+    def banner(text: str) -> None:
+        print(f"\n== {text}", flush=True)
+
+    _build(out, collect_cfg, tok_cfg, enc_cfg, progress, banner, lambda *_: None)
+    return {"data": out / "data", "tokenizer": out / "tokenizer", "latents": out / "latents"}

@@ -17,7 +17,7 @@ from sampo.core.config import ConfigError
 
 # Every command group: a module of this package with ``register(subparsers)``. A group that fails
 # to import is an error, never a silently missing command.
-COMMAND_MODULES = ["data", "tokenizer", "train", "eval", "metrics", "quickstart"]
+COMMAND_MODULES = ["data", "tokenizer", "train", "eval", "metrics", "quickstart", "reproduce"]
 
 
 def build_parser() -> argparse.ArgumentParser:
