@@ -1,0 +1,249 @@
+"""What an imagined environment is made of, shared by :class:`~sampo.control.world_env.
+WorldModelEnv` and its vector form: the trained world model and tokenizer, the dataset they were
+trained on (its metadata gives the action bounds and the normaliser training used; its episodes
+give real context frames), the Gymnasium spaces, the action checks and the choice of the context
+a reset starts from.
+
+Actions are taken in the dataset's raw units and bounds (``action_space`` is the Box of
+``meta.action_low .. action_high``); they are centred as in training,
+``ā = norm(a) - norm(a_∅)`` (:class:`sampo.data.actions.ActionNormalizer`). A wrong shape or a
+NaN / inf action is refused (ValueError); an action outside the bounds is clipped to them, the
+convention of Gymnasium's ``ClipAction`` wrapper and of its continuous-control environments, and
+``info["action_clipped"]`` says so.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from gymnasium import spaces
+
+from sampo.config import ConfigError
+from sampo.control.stepper import LatentStepper
+from sampo.data.actions import ActionNormalizer
+from sampo.data.meta import DatasetMeta
+from sampo.data.store import EpisodeStore
+
+OBS_TYPES = ("pixels", "pixels_agent_pos")
+
+
+@dataclass
+class WorldEnvConfig:
+    split: str | None = "test"  # episodes a reset without options draws from (None: all)
+    context: int = 2  # real frames a reset starts from (Tc)
+    max_episode_steps: int = 100  # truncated after this many imagined steps
+    success_threshold: float = 0.5  # terminated once the success head's probability reaches it
+    terminate_on_success: bool = True
+    obs_type: str = "pixels"  # pixels | pixels_agent_pos (needs the proprioception head)
+    ode_steps: list[int] = field(default_factory=list)  # per scale; empty: the model's
+    solver: str | None = None  # euler | heun; None: the model's
+    dtype: str | None = None  # auto | float32 | bfloat16; None: the model's inference_dtype
+
+    def validate(self) -> None:
+        if self.context < 1:
+            raise ConfigError(f"env.context: must be >= 1, got {self.context}")
+        if self.max_episode_steps < 1:
+            raise ConfigError(f"env.max_episode_steps: must be >= 1, got {self.max_episode_steps}")
+        if not 0.0 <= self.success_threshold <= 1.0:
+            raise ConfigError(f"env.success_threshold: must be in [0, 1], got {self.success_threshold}")
+        if self.obs_type not in OBS_TYPES:
+            raise ConfigError(f"env.obs_type: must be one of {'|'.join(OBS_TYPES)}, got {self.obs_type!r}")
+
+
+@dataclass
+class Context:
+    """The real frames a reset starts from."""
+
+    frames: np.ndarray  # (Tc, H, W, 3) uint8
+    actions: np.ndarray | None  # (Tc-1, A) raw actions between them
+    state: np.ndarray | None  # (P,) stored proprioceptive state of the last frame, if known
+    episode: int = -1  # store episode index (-1: frames given by the caller)
+    start: int = 0  # its first frame
+
+
+def load_world(checkpoint: str | Path, device: str = "cpu"):
+    """``(model, tokenizer)`` of a saved world model: its directory (``world_model.json``) or a
+    ``sampo train`` run directory holding ``model/``. Errors name the file and field."""
+    from sampo.model.persist import CONFIG_FILE, load_pretrained, load_tokenizer
+
+    path = Path(checkpoint)
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: world-model checkpoint not found")
+    if not (path / CONFIG_FILE).exists() and (path / "model" / CONFIG_FILE).exists():
+        path = path / "model"
+    return load_pretrained(path, device), load_tokenizer(path, device)
+
+
+class WorldSpec:
+    """Model, tokenizer, dataset and settings of an imagined environment (see the module doc).
+
+    ``data``: the episode store (or its path) the model was trained on, or just its
+    :class:`DatasetMeta` (then every reset must pass ``frames`` in its options).
+    ``state_mean`` / ``state_std`` (P,): how the proprioception head's output maps back to the
+    stored state, ``q * std + mean``; by default the model's own ``proprio_mean`` /
+    ``proprio_std`` when its config has them, else the identity.
+    """
+
+    def __init__(self, model, tokenizer, data, cfg: WorldEnvConfig | None = None,
+                 state_mean=None, state_std=None) -> None:  # fmt: skip
+        self.cfg = cfg = cfg or WorldEnvConfig()
+        cfg.validate()
+        mcfg = model.cfg
+        if not mcfg.action_conditioned:
+            raise ValueError(
+                "model: action-free world model (action_conditioned=false): an environment needs "
+                "an action-conditioned model"
+            )
+        if isinstance(data, (str, Path)):
+            data = EpisodeStore.open(data)
+        self.store = data if isinstance(data, EpisodeStore) else None
+        meta = data.meta if isinstance(data, EpisodeStore) else data
+        if not isinstance(meta, DatasetMeta):
+            raise TypeError(f"data: expected an EpisodeStore, its path or a DatasetMeta, got {type(data)}")
+        self.meta = meta
+        if meta.action_free:
+            raise ValueError("data: the dataset is action-free; an environment needs actions")
+        if meta.action_dim != mcfg.action_dim:
+            raise ValueError(
+                f"data: the dataset has {meta.action_dim}-dimensional actions, the model "
+                f"model.action_dim={mcfg.action_dim}"
+            )
+        if tuple(tokenizer.scales) != tuple(mcfg.scales):
+            raise ValueError(f"tokenizer: scales {tuple(tokenizer.scales)} differ from the model's {tuple(mcfg.scales)}")
+        if cfg.obs_type == "pixels_agent_pos" and model.heads.proprio is None:
+            raise ValueError("env.obs_type=pixels_agent_pos needs a proprioception head (model.proprio_dim > 0)")
+        self.model, self.tokenizer = model, tokenizer
+        self.normalizer = ActionNormalizer.from_meta(meta)
+        self.stepper = LatentStepper(model, tokenizer, list(cfg.ode_steps) or None, cfg.solver, cfg.dtype)
+        self.image_shape = tuple(int(x) for x in meta.image_shape)
+        self.proprio_dim = int(mcfg.proprio_dim)
+        p = self.proprio_dim
+        mean = state_mean if state_mean is not None else (getattr(mcfg, "proprio_mean", None) or None)
+        std = state_std if state_std is not None else (getattr(mcfg, "proprio_std", None) or None)
+        self.state_mean = np.zeros(p, np.float32) if mean is None else np.asarray(mean, np.float32)
+        self.state_std = np.ones(p, np.float32) if std is None else np.asarray(std, np.float32)
+        if self.state_mean.shape != (p,) or self.state_std.shape != (p,):
+            raise ValueError(f"state_mean / state_std: need shape ({p},) (model.proprio_dim)")
+        self.episode_ids = [] if self.store is None else self.store.episode_ids(cfg.split)
+        if self.store is not None and not self.episode_ids:
+            raise ValueError(f"{self.store.root}: split {cfg.split!r} holds no episodes")
+
+    # ------------------------------------------------------------------ spaces
+    def action_space(self) -> spaces.Box:
+        m = self.meta
+        return spaces.Box(np.asarray(m.action_low, np.float32), np.asarray(m.action_high, np.float32),
+                          dtype=np.float32)  # fmt: skip
+
+    def observation_space(self) -> spaces.Space:
+        pixels = spaces.Box(0, 255, self.image_shape, dtype=np.uint8)
+        if self.cfg.obs_type == "pixels":
+            return pixels
+        pos = spaces.Box(-np.inf, np.inf, (self.proprio_dim,), dtype=np.float32)
+        return spaces.Dict({"pixels": pixels, "agent_pos": pos})
+
+    def observation(self, frame: np.ndarray, agent_pos: np.ndarray | None):
+        if self.cfg.obs_type == "pixels":
+            return frame
+        return {"pixels": frame, "agent_pos": np.asarray(agent_pos, np.float32)}
+
+    # ------------------------------------------------------------------ actions
+    def check_action(self, action, where: str = "action") -> tuple[np.ndarray, bool]:
+        """Raw action -> (clipped raw action (A,), whether it was clipped)."""
+        a = np.asarray(action, dtype=np.float32)
+        want = (self.meta.action_dim,)
+        if a.shape != want:
+            raise ValueError(f"{where}: expected shape {want}, got {a.shape}")
+        if not np.isfinite(a).all():
+            raise ValueError(f"{where}: holds NaN or inf ({a.tolist()})")
+        lo, hi = np.asarray(self.meta.action_low, np.float32), np.asarray(self.meta.action_high, np.float32)
+        clipped = np.clip(a, lo, hi)
+        return clipped, bool(np.any(clipped != a))
+
+    def center(self, raw: np.ndarray) -> torch.Tensor:
+        return torch.from_numpy(np.ascontiguousarray(self.normalizer.center(raw), np.float32))
+
+    def agent_pos(self, proprio: torch.Tensor | None) -> np.ndarray | None:
+        """Head output ``(..., P)`` -> stored-state units."""
+        if proprio is None:
+            return None
+        q = proprio.detach().float().cpu().numpy()
+        return (q * self.state_std + self.state_mean).astype(np.float32)
+
+    # ------------------------------------------------------------------ contexts
+    def pick_context(self, rng: np.random.Generator, options: dict | None) -> Context:
+        """The context of a reset: ``options["frames"]`` (Tc, H, W, 3) uint8 with
+        ``options["actions"]`` (Tc-1, A) raw (and optionally ``options["state"]`` (P,)); or
+        ``options["episode"]`` of the store with ``options["start"]`` (default 0); or, without
+        either, an episode of the split and a start drawn from the environment's ``rng``."""
+        options = dict(options or {})
+        if options.get("frames") is not None:
+            return self._given_context(options)
+        if self.store is None:
+            raise ValueError("options: no episode store was given, so reset needs options['frames']")
+        tc = self.cfg.context
+        if options.get("episode") is None:
+            ep = int(self.episode_ids[int(rng.integers(len(self.episode_ids)))])
+            length = self.store.episode(ep).frames.shape[0]
+            if length < tc:
+                raise ValueError(f"{self.store.root}: episode {ep} has {length} frames, fewer than env.context={tc}")
+            start = int(rng.integers(length - tc + 1))
+        else:
+            ep, start = int(options["episode"]), int(options.get("start") or 0)
+        try:
+            episode = self.store.episode(ep)
+        except KeyError:
+            raise ValueError(f"options['episode']: {self.store.root} has no episode {ep}") from None
+        length = len(episode)
+        if not 0 <= start <= length - tc:
+            raise ValueError(f"options['start']: {start} leaves no {tc} context frames in episode {ep} of {length}")
+        sl = slice(start, start + tc)
+        acts = None if episode.actions is None else np.array(episode.actions[start : start + tc - 1])
+        state = None
+        if episode.state is not None and episode.state.shape[-1] == self.proprio_dim:
+            state = np.array(episode.state[start + tc - 1], dtype=np.float32)
+        return Context(np.array(episode.frames[sl]), acts, state, ep, start)
+
+    def _given_context(self, options: dict) -> Context:
+        frames = np.asarray(options["frames"])
+        if frames.dtype != np.uint8 or frames.ndim != 4 or frames.shape[1:] != self.image_shape:
+            raise ValueError(
+                f"options['frames']: expected uint8 (Tc, {', '.join(map(str, self.image_shape))}), "
+                f"got {frames.dtype} {frames.shape}"
+            )
+        tc = frames.shape[0]
+        acts = options.get("actions")
+        if tc > 1:
+            if acts is None:
+                raise ValueError(f"options['actions']: {tc} context frames need {tc - 1} actions between them")
+            acts = np.asarray(acts, dtype=np.float32)
+            if acts.shape != (tc - 1, self.meta.action_dim):
+                raise ValueError(f"options['actions']: expected shape {(tc - 1, self.meta.action_dim)}, got {acts.shape}")
+            if not np.isfinite(acts).all():
+                raise ValueError("options['actions']: holds NaN or inf")
+        state = options.get("state")
+        if state is not None:
+            state = np.asarray(state, dtype=np.float32)
+            if state.shape != (self.proprio_dim,):
+                raise ValueError(f"options['state']: expected shape ({self.proprio_dim},), got {state.shape}")
+        return Context(frames, acts if tc > 1 else None, state)
+
+    def start(self, ctx: Context):
+        """Encode and plan a context: ``(slot, agent_pos of its last frame or None)``."""
+        pyr = self.stepper.encode(ctx.frames[None])
+        acts = None
+        if ctx.actions is not None and len(ctx.actions):
+            acts = self.center(ctx.actions)[None]
+        slot = self.stepper.start(pyr, acts)
+        pos = ctx.state
+        if pos is None and self.proprio_dim:
+            est = self.stepper.context_proprio(slot, pyr)
+            if est is None and self.cfg.obs_type == "pixels_agent_pos":
+                raise ValueError(
+                    "options['state']: a one-frame context gives the proprioception head nothing to "
+                    "read; pass the state of that frame (or two or more frames)"
+                )
+            pos = None if est is None else self.agent_pos(est)[0]
+        return slot, pos
