@@ -89,6 +89,8 @@ class WorldModelEnv(gym.Env):
         self.action_space = self.world.action_space()
         self.observation_space = self.world.observation_space()
         self._slot = None
+        self._latest = None
+        self._frame_stale = False
         self._frame: np.ndarray | None = None
         self._steps = 0
 
@@ -108,6 +110,7 @@ class WorldModelEnv(gym.Env):
         ctx = self.world.pick_context(self.np_random, options)
         self._slot, pos = self.world.start(ctx)
         self._frame = np.ascontiguousarray(ctx.frames[-1])
+        self._frame_stale = False
         self._steps = 0
         info = {"episode": ctx.episode, "start": ctx.start, "step": 0}
         return self.world.observation(self._frame.copy(), pos), info
@@ -160,7 +163,7 @@ class WorldModelEnv(gym.Env):
         reward, term, trunc = step_outcome(spec, out, 0, self._steps)
         info = step_info(spec, out, 0, self._steps, clipped)
         obs = None
-        self._frame_stale = not decode
+        self._frame_stale = True
         if decode:
             obs = self._observe_current(info)
         return obs, [reward], term, trunc, info

@@ -1,0 +1,93 @@
+"""Scoring candidate action sequences with the world model, for MPC (:mod:`sampo.control.mpc`).
+
+``set_context`` encodes the recent real frames once per decision; each call then rolls ALL N
+candidate sequences out in one batched latent rollout (Algorithm 2 with the context shared by
+the candidates and common sampling noise, so candidates differ only by their actions) and scores
+them without decoding a frame:
+
+- ``objective="reward"``: the reward head's discounted return, eq. 27;
+- ``objective="goal"``: minus the mean squared distance between the last predicted base latent
+  f^0 (which holds every scale, eq. 3) and the goal image's.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from sampo.data.actions import ActionNormalizer
+from sampo.model.rollout import encode_context, rollout
+
+OBJECTIVES = ("reward", "goal")
+
+
+class WorldModelScorer:
+    """``score(actions (N, H, A) raw) -> (N,)``, higher is better (see the module doc).
+
+    ``steps``: ODE steps per scale of the planning rollouts (fewer than the model's is the main
+    lever on the cost of a decision); ``max_batch``: candidates per rollout call (None: all)."""
+
+    def __init__(self, model, tokenizer, normalizer: ActionNormalizer, objective: str = "reward",
+                 gamma: float = 1.0, goal=None, steps=None, seed: int = 0,
+                 max_batch: int | None = None, dtype: str | None = None) -> None:  # fmt: skip
+        if objective not in OBJECTIVES:
+            raise ValueError(f"objective: must be one of {'|'.join(OBJECTIVES)}, got {objective!r}")
+        if not model.cfg.action_conditioned:
+            raise ValueError("model: action-free world model: it cannot score action sequences")
+        if objective == "reward" and model.heads.reward is None:
+            raise ValueError("objective=reward needs a reward head (model.reward_head=true); use objective=goal")
+        self.model, self.tokenizer, self.normalizer = model.eval(), tokenizer, normalizer
+        self.objective, self.gamma, self.steps, self.seed = objective, float(gamma), steps, seed
+        self.max_batch, self.dtype = max_batch, dtype
+        self._ctx: list[torch.Tensor] | None = None
+        self._ctx_actions: torch.Tensor | None = None
+        self._goal: torch.Tensor | None = None
+        self.calls = 0
+        if goal is not None:
+            self.set_goal(goal)
+
+    def set_goal(self, frame) -> None:
+        """The goal image ``uint8 (H, W, 3)``."""
+        f = np.asarray(frame)
+        if f.dtype != np.uint8 or f.ndim != 3:
+            raise ValueError(f"goal: expected a uint8 frame (H, W, 3), got {f.dtype} {f.shape}")
+        self._goal = encode_context(self.model, f[None, None], self.tokenizer)[-1][0, 0]
+
+    def set_context(self, frames, actions=None) -> None:
+        """The recent real frames ``uint8 (T, H, W, 3)`` and the raw actions between them."""
+        frames = np.asarray(frames)
+        if frames.dtype != np.uint8 or frames.ndim != 4:
+            raise ValueError(f"context: expected uint8 frames (T, H, W, 3), got {frames.dtype} {frames.shape}")
+        self._ctx = encode_context(self.model, frames[None], self.tokenizer)
+        t = frames.shape[0]
+        self._ctx_actions = None
+        if t > 1:
+            acts = np.asarray(actions, np.float32).reshape(t - 1, -1)
+            self._ctx_actions = torch.from_numpy(self.normalizer.center(acts))[None]
+
+    @torch.no_grad()
+    def __call__(self, actions) -> np.ndarray:
+        if self._ctx is None:
+            raise RuntimeError("WorldModelScorer: call set_context() first")
+        if self.objective == "goal" and self._goal is None:
+            raise RuntimeError("WorldModelScorer: objective=goal needs set_goal()")
+        acts = np.asarray(actions, np.float32)
+        if acts.ndim != 3:
+            raise ValueError(f"actions: expected (N, H, A), got {acts.shape}")
+        centred = torch.from_numpy(self.normalizer.center(acts))
+        n = centred.shape[0]
+        size = self.max_batch or n
+        out = [self._score(centred[i : i + size]) for i in range(0, n, size)]
+        self.calls += 1
+        return np.concatenate(out)
+
+    def _score(self, centred: torch.Tensor) -> np.ndarray:
+        res = rollout(
+            self.model, self._ctx, centred, context_actions=self._ctx_actions,
+            steps=self.steps, seed=self.seed, shared_noise=True, decode=False, dtype=self.dtype,
+        )  # fmt: skip
+        if self.objective == "reward":
+            disc = self.gamma ** torch.arange(res.rewards.shape[1], dtype=torch.float32)
+            return (res.rewards.float() * disc).sum(1).cpu().numpy()
+        last = res.latents[-1][:, -1].float()
+        return -((last - self._goal.to(last)) ** 2).mean(dim=(1, 2, 3)).cpu().numpy()
