@@ -13,9 +13,9 @@ from gymnasium.utils.env_checker import check_env
 
 from sampo.control.world_env import WorldModelEnv
 from sampo.data.actions import ActionNormalizer
-from sampo.model.rollout import rollout
+from sampo.world.rollout import rollout
 from tests.control.world_kit import task_model, tiny_world
-from tests.evaluation.tiny_world import tiny_model, tiny_tokenizer
+from tests.helpers.tiny_world import tiny_model, tiny_tokenizer
 
 
 @pytest.fixture(scope="module")

@@ -12,7 +12,7 @@ import torch
 
 from sampo.data.meta import DatasetMeta
 from sampo.data.store import EpisodeStore, write_episode, write_meta
-from tests.evaluation.tiny_world import square_episode, tiny_model, tiny_tokenizer
+from tests.helpers.tiny_world import square_episode, tiny_model, tiny_tokenizer
 
 ACTION_LOW, ACTION_HIGH = [-2.0, -2.0], [2.0, 2.0]
 

@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from sampo.data.actions import ActionNormalizer
-from sampo.model.rollout import encode_context, rollout
+from sampo.world.rollout import encode_context, rollout
 
 OBJECTIVES = ("reward", "goal")
 

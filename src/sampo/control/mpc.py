@@ -28,7 +28,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from sampo.config import ConfigError
+from sampo.core.config import ConfigError
 from sampo.control.policies import pixels_of
 
 PLANNERS = ("cem", "mppi")

@@ -4,7 +4,7 @@
 environment, by one frame: from each slot's planner states ``h_{t+1}^s`` and renderer history it
 generates ``z_{t+1}^{1:S}`` coarse to fine, evaluates the task heads on it (section III-F), and
 appends the new frame to the slot's key/value cache (one planner block of work, as
-:func:`sampo.model.rollout.rollout` does). Every slot of a call goes through ONE batched renderer
+:func:`sampo.world.rollout.rollout` does). Every slot of a call goes through ONE batched renderer
 pass (the ODE of every scale, which is where the time goes); the planner step is batched over the
 slots whose caches sit at the same position (all of them unless autoresets have put environments
 at different lengths of history; its cost is one block per frame).
@@ -20,8 +20,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from sampo.model.planner import PlannerCache
-from sampo.model.rollout import encode_context, inference_autocast
+from sampo.world.planner import PlannerCache
+from sampo.world.rollout import encode_context, inference_autocast
 from sampo.tokenizer.autoencoder import to_uint8
 
 

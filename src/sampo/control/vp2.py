@@ -14,7 +14,7 @@ import numpy as np
 import torch
 
 from sampo.data.actions import ActionNormalizer
-from sampo.model.rollout import rollout
+from sampo.world.rollout import rollout
 
 
 class VP2Predictor:

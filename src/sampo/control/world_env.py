@@ -66,7 +66,7 @@ def noise_batch(spec: WorldSpec, draws: list[list[np.ndarray]]) -> list[torch.Te
 class WorldModelEnv(gym.Env):
     """A Gymnasium environment imagined by a world model (see the module doc).
 
-    ``model`` / ``tokenizer``: a trained :class:`~sampo.model.WorldModel` and its tokenizer;
+    ``model`` / ``tokenizer``: a trained :class:`~sampo.world.WorldModel` and its tokenizer;
     ``data``: the episode store it was trained on (or its path, or its ``DatasetMeta``);
     ``config``: :class:`WorldEnvConfig` (keyword overrides of its fields are accepted too).
     """

@@ -21,7 +21,7 @@ import numpy as np
 import torch
 from gymnasium import spaces
 
-from sampo.config import ConfigError
+from sampo.core.config import ConfigError
 from sampo.control.stepper import LatentStepper
 from sampo.data.actions import ActionNormalizer
 from sampo.data.meta import DatasetMeta
@@ -67,7 +67,7 @@ class Context:
 def load_world(checkpoint: str | Path, device: str = "cpu"):
     """``(model, tokenizer)`` of a saved world model: its directory (``world_model.json``) or a
     ``sampo train`` run directory holding ``model/``. Errors name the file and field."""
-    from sampo.model.persist import CONFIG_FILE, load_pretrained, load_tokenizer
+    from sampo.world.persist import CONFIG_FILE, load_pretrained, load_tokenizer
 
     path = Path(checkpoint)
     if not path.exists():
