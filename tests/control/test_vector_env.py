@@ -80,7 +80,9 @@ def test_vector_env_equals_n_single_envs(world, mode, monkeypatch):
                 assert np.array_equal(r1[4][key][r1[4][f"_{key}"]], r2[4][key][r2[4][f"_{key}"]])
         if "success_prob" in r1[4]:
             m = r1[4]["_success_prob"]
-            np.testing.assert_allclose(r1[4]["success_prob"][m], r2[4]["success_prob"][m], atol=1e-5)
+            np.testing.assert_allclose(
+                r1[4]["success_prob"][m], r2[4]["success_prob"][m], atol=1e-5
+            )
         if mode == AutoresetMode.SAME_STEP and "final_obs" in r1[4]:
             assert np.array_equal(r1[4]["_final_obs"], r2[4]["_final_obs"])
         ended += int(r1[2].sum() + r1[3].sum())

@@ -53,12 +53,16 @@ def test_steps_equal_a_rollout_of_the_same_actions(world):
     got = [env.step(a) for a in raw]
     # the same noise: replay the env's stream
     env_rng = np.random.default_rng()
-    env_rng.bit_generator.state = _stream_after_reset(env, seed=0, options={"episode": 2, "start": 3})
+    env_rng.bit_generator.state = _stream_after_reset(
+        env, seed=0, options={"episode": 2, "start": 3}
+    )
     noise = [env.world.stepper.draw_noise(env_rng) for _ in raw]
     norm = ActionNormalizer.from_meta(store.meta)
     ctx = np.array(ep.frames[3:5])[None]
     ctx_a = torch.from_numpy(norm.center(np.array(ep.actions[3:4])))[None]
-    res = _rollout_with_noise(model, tok, ctx, ctx_a, torch.from_numpy(norm.center(raw))[None], noise)
+    res = _rollout_with_noise(
+        model, tok, ctx, ctx_a, torch.from_numpy(norm.center(raw))[None], noise
+    )
     for k, (o, r, term, trunc, inf) in enumerate(got):
         want = (res.frames[0, k].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)
         assert np.abs(o.astype(int) - want.astype(int)).max() <= 1
@@ -127,7 +131,9 @@ def test_reward_success_truncation_and_termination(world):
 
 
 def test_agent_pos_from_the_head_in_stored_units(world):
-    env = make_env(world, obs_type="pixels_agent_pos", state_mean=[10.0, 20.0], state_std=[2.0, 4.0])
+    env = make_env(
+        world, obs_type="pixels_agent_pos", state_mean=[10.0, 20.0], state_std=[2.0, 4.0]
+    )
     obs, _ = env.reset(seed=0, options={"episode": 2, "start": 0})
     np.testing.assert_allclose(obs["agent_pos"], world[2].episode(2).state[1])  # the stored state
     obs, _, _, _, info = env.step(np.zeros(2, np.float32))
@@ -167,7 +173,9 @@ def test_bad_reset_options(world):
     with pytest.raises(ValueError, match=r"options\['start'\]"):
         env.reset(options={"episode": 0, "start": 11})
     with pytest.raises(ValueError, match=r"options\['frames'\]"):
-        env.reset(options={"frames": np.zeros((2, 32, 32, 3), np.uint8), "actions": np.zeros((1, 2))})
+        env.reset(
+            options={"frames": np.zeros((2, 32, 32, 3), np.uint8), "actions": np.zeros((1, 2))}
+        )
     with pytest.raises(ValueError, match=r"options\['actions'\]"):
         env.reset(options={"frames": np.zeros((2, 64, 64, 3), np.uint8)})
     with pytest.raises(RuntimeError, match="reset"):
@@ -196,7 +204,9 @@ def test_from_pretrained_and_bad_checkpoints(world, tmp_path):
     meta = json.loads(bad.read_text())
     meta["config"].pop("planner_dim")
     bad.write_text(json.dumps(meta))
-    with pytest.raises(ValueError, match=r"world_model.json: field 'config' lacks keys \['planner_dim'\]"):
+    with pytest.raises(
+        ValueError, match=r"world_model.json: field 'config' lacks keys \['planner_dim'\]"
+    ):
         WorldModelEnv.from_pretrained(tmp_path / "run" / "model", store.root)
     bad.write_text("{not json")
     with pytest.raises(ValueError, match="world_model.json: corrupt"):

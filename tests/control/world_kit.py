@@ -22,9 +22,9 @@ def write_task_store(root: Path, episodes: int = 4, length: int = 12, seed: int 
     records = []
     for i in range(episodes):
         frames, actions = square_episode(length, rng)
-        state = np.stack(
-            [np.argwhere(f[..., 0] == 240).mean(0)[::-1] for f in frames]
-        ).astype(np.float32)  # (T, 2) centre (x, y) of the square
+        state = np.stack([np.argwhere(f[..., 0] == 240).mean(0)[::-1] for f in frames]).astype(
+            np.float32
+        )  # (T, 2) centre (x, y) of the square
         rewards = rng.uniform(0, 1, size=length - 1).astype(np.float32)
         records.append(
             write_episode(
@@ -41,7 +41,11 @@ def write_task_store(root: Path, episodes: int = 4, length: int = 12, seed: int 
         action_high=list(ACTION_HIGH),
         noop_action=[0.0, 0.0],
         noop_source="explicit",
-        splits={"train": list(range(episodes - 2)), "val": [], "test": [episodes - 2, episodes - 1]},
+        splits={
+            "train": list(range(episodes - 2)),
+            "val": [],
+            "test": [episodes - 2, episodes - 1],
+        },
         episodes=records,
         fields=["rewards", "success", "state"],
     )

@@ -89,12 +89,15 @@ def run_closed_loop(env, policy: Policy, chunk: int, chunks: int, *, seed: int |
         frames.append(_frame_of(obs))
     term = trunc = False
     n = 0
-    for n in range(1, chunks + 1):
+    while n < chunks:
+        n += 1
         if record != "none":
             seen.append(obs)
         plan = as_chunk(policy.act(obs), dim, "policy.act")
         if plan.shape[0] < chunk:
-            raise ValueError(f"policy.act: returned {plan.shape[0]} actions, the chunk needs {chunk}")
+            raise ValueError(
+                f"policy.act: returned {plan.shape[0]} actions, the chunk needs {chunk}"
+            )
         plan = plan[:chunk]
         if use_fast:
             obs, r, term, trunc, step_infos = fast(plan, decode="last")

@@ -35,7 +35,9 @@ class WorldModelScorer:
         if not model.cfg.action_conditioned:
             raise ValueError("model: action-free world model: it cannot score action sequences")
         if objective == "reward" and model.heads.reward is None:
-            raise ValueError("objective=reward needs a reward head (model.reward_head=true); use objective=goal")
+            raise ValueError(
+                "objective=reward needs a reward head (model.reward_head=true); use objective=goal"
+            )
         self.model, self.tokenizer, self.normalizer = model.eval(), tokenizer, normalizer
         self.objective, self.gamma, self.steps, self.seed = objective, float(gamma), steps, seed
         self.max_batch, self.dtype = max_batch, dtype
@@ -57,7 +59,9 @@ class WorldModelScorer:
         """The recent real frames ``uint8 (T, H, W, 3)`` and the raw actions between them."""
         frames = np.asarray(frames)
         if frames.dtype != np.uint8 or frames.ndim != 4:
-            raise ValueError(f"context: expected uint8 frames (T, H, W, 3), got {frames.dtype} {frames.shape}")
+            raise ValueError(
+                f"context: expected uint8 frames (T, H, W, 3), got {frames.dtype} {frames.shape}"
+            )
         self._ctx = encode_context(self.model, frames[None], self.tokenizer)
         t = frames.shape[0]
         self._ctx_actions = None

@@ -28,8 +28,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from sampo.core.config import ConfigError
 from sampo.control.policies import pixels_of
+from sampo.core.config import ConfigError
 
 PLANNERS = ("cem", "mppi")
 
@@ -54,14 +54,22 @@ class PlannerConfig:
             if not ok:
                 raise ConfigError(f"planner.{key}: {msg}")
 
-        need(self.planner in PLANNERS, "planner", f"must be one of {'|'.join(PLANNERS)}, got {self.planner!r}")
+        need(
+            self.planner in PLANNERS,
+            "planner",
+            f"must be one of {'|'.join(PLANNERS)}, got {self.planner!r}",
+        )
         for key in ("samples", "horizon", "iterations", "elites", "replan_every"):
             need(getattr(self, key) >= 1, key, "must be >= 1")
         need(self.elites <= self.samples, "elites", f"must be <= samples={self.samples}")
-        need(self.replan_every <= self.horizon, "replan_every", f"must be <= horizon={self.horizon}")
+        need(
+            self.replan_every <= self.horizon, "replan_every", f"must be <= horizon={self.horizon}"
+        )
         for key in ("init_std", "min_std", "temperature", "noise_std"):
             need(getattr(self, key) > 0, key, "must be > 0")
-        need(0 <= self.momentum < 1 and 0 <= self.beta < 1, "momentum", "momentum and beta in [0, 1)")
+        need(
+            0 <= self.momentum < 1 and 0 <= self.beta < 1, "momentum", "momentum and beta in [0, 1)"
+        )
 
 
 VP2_DEFAULTS = PlannerConfig(samples=200, horizon=10, replan_every=1)
@@ -167,8 +175,12 @@ class MPCController:
         if not self._frames or not np.array_equal(self._frames[-1], frame):
             self._frames, self._actions = [frame.copy()], []  # no history: start from this frame
         k = min(self.context, len(self._frames))
-        acts = np.asarray(self._actions[len(self._actions) - (k - 1) :] if k > 1 else [], np.float32)
-        self.scorer.set_context(np.stack(self._frames[-k:]), acts.reshape(k - 1, -1))
+        self._frames = self._frames[-k:]  # the frames and the k - 1 actions between them
+        self._actions = self._actions[len(self._actions) - (k - 1) :] if k > 1 else []
+        acts = np.zeros((0, self.low.shape[0]), np.float32)
+        if self._actions:
+            acts = np.stack(self._actions)
+        self.scorer.set_context(np.stack(self._frames), acts)
         init = None
         if self.warm_start and self._plan is not None:
             r = self.cfg.replan_every
@@ -176,8 +188,6 @@ class MPCController:
         self.last = optimize(self.scorer, self.low, self.high, self.cfg, self._rng, init)
         self._plan = self.last.actions
         self.decisions += 1
-        keep = max(self.context, 1)
-        self._frames, self._actions = self._frames[-keep:], self._actions[-(keep - 1) or len(self._actions) :]
         return self._plan[: self.cfg.replan_every].copy()
 
 

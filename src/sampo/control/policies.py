@@ -49,7 +49,9 @@ def pixels_of(observation) -> np.ndarray:
     ``"pixels"``)."""
     if isinstance(observation, dict):
         if "pixels" not in observation:
-            raise ValueError(f"observation: a dict observation needs 'pixels', has {sorted(observation)}")
+            raise ValueError(
+                f"observation: a dict observation needs 'pixels', has {sorted(observation)}"
+            )
         observation = observation["pixels"]
     return np.asarray(observation)
 
@@ -75,7 +77,9 @@ class GymPolicy:
 
     def __init__(self, policy, deterministic: bool = True, chunk: int = 1) -> None:
         if not callable(getattr(policy, "predict", None)):
-            raise TypeError("policy: a Gymnasium-style policy needs predict(obs, state, episode_start, deterministic)")
+            raise TypeError(
+                "policy: a Gymnasium-style policy needs predict(obs, state, episode_start, ...)"
+            )
         if chunk < 1:
             raise ValueError(f"chunk: must be >= 1, got {chunk}")
         self.policy, self.deterministic, self.chunk = policy, deterministic, chunk
@@ -107,7 +111,7 @@ class LeRobotPolicy:
 
     def __init__(self, policy, chunk: int = 1, image_key: str = "observation.image",
                  state_key: str = "observation.state", device: str = "cpu",
-                 transform: Callable[[np.ndarray, Any], np.ndarray] | None = None) -> None:  # fmt: skip
+                 transform: Callable | None = None) -> None:  # fmt: skip
         if not callable(getattr(policy, "select_action", None)):
             raise TypeError("policy: a LeRobot-style policy needs select_action(batch) and reset()")
         if chunk < 1:
@@ -127,7 +131,9 @@ class LeRobotPolicy:
 
         img = torch.from_numpy(np.ascontiguousarray(pixels_of(observation)))
         if img.dtype != torch.uint8 or img.dim() != 3 or img.shape[-1] != 3:
-            raise ValueError(f"observation: expected uint8 pixels (H, W, 3), got {img.dtype} {tuple(img.shape)}")
+            raise ValueError(
+                f"observation: expected uint8 pixels (H, W, 3), got {img.dtype} {tuple(img.shape)}"
+            )
         batch = {self.image_key: (img.permute(2, 0, 1).float() / 255.0)[None].to(self.device)}
         if isinstance(observation, dict) and observation.get("agent_pos") is not None:
             state = np.asarray(observation["agent_pos"], dtype=np.float32)
@@ -144,5 +150,9 @@ class LeRobotPolicy:
                 a = self.policy.select_action(batch)
                 a = np.asarray(a.detach().cpu().numpy() if hasattr(a, "detach") else a, np.float32)
                 a = a.reshape(-1)
-                out.append(a if self.transform is None else np.asarray(self.transform(a, observation), np.float32))
+                out.append(
+                    a
+                    if self.transform is None
+                    else np.asarray(self.transform(a, observation), np.float32)
+                )
         return as_chunk(np.stack(out), where="policy.select_action")

@@ -20,9 +20,9 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from sampo.tokenizer.autoencoder import to_uint8
 from sampo.world.planner import PlannerCache
 from sampo.world.rollout import encode_context, inference_autocast
-from sampo.tokenizer.autoencoder import to_uint8
 
 
 @dataclass

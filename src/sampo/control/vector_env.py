@@ -86,7 +86,9 @@ class WorldModelVectorEnv(VectorEnv):
         else:
             seeds = list(seed)
             if len(seeds) != n:
-                raise ValueError(f"seed: a list of seeds needs num_envs={n} entries, got {len(seeds)}")
+                raise ValueError(
+                    f"seed: a list of seeds needs num_envs={n} entries, got {len(seeds)}"
+                )
         options = dict(options or {})
         mask = options.pop("reset_mask", None)
         if mask is None:
@@ -96,7 +98,9 @@ class WorldModelVectorEnv(VectorEnv):
             raise ValueError(f"options['reset_mask']: need a bool array ({n},) with a True entry")
         infos: dict = {}
         for i in np.flatnonzero(mask):
-            infos = self._add_info(infos, self._reset_one(int(i), seeds[i], self._options_of(options, int(i))), int(i))
+            infos = self._add_info(
+                infos, self._reset_one(int(i), seeds[i], self._options_of(options, int(i))), int(i)
+            )
         return self._batch_obs(), infos
 
     def _options_of(self, options: dict, i: int) -> dict:
@@ -142,7 +146,11 @@ class WorldModelVectorEnv(VectorEnv):
         terms = np.zeros(n, dtype=bool)
         truncs = np.zeros(n, dtype=bool)
         infos: dict = {}
-        reset_now = self._ended.copy() if self.autoreset_mode == AutoresetMode.NEXT_STEP else np.zeros(n, bool)
+        reset_now = (
+            self._ended.copy()
+            if self.autoreset_mode == AutoresetMode.NEXT_STEP
+            else np.zeros(n, bool)
+        )
         if self.autoreset_mode == AutoresetMode.DISABLED and self._ended.any():
             raise ValueError(
                 f"environments {np.flatnonzero(self._ended).tolist()} ended: reset them with "

@@ -32,7 +32,12 @@ class VP2Predictor:
         if num_context < 1:
             raise ValueError(f"num_context: must be >= 1, got {num_context}")
         self.model, self.tokenizer, self.normalizer = model.eval(), tokenizer, normalizer
-        self.num_context, self.steps, self.seed, self.max_batch = num_context, steps, seed, max_batch
+        self.num_context, self.steps, self.seed, self.max_batch = (
+            num_context,
+            steps,
+            seed,
+            max_batch,
+        )
 
     def _centre(self, actions: np.ndarray) -> torch.Tensor:
         a = actions if self.normalizer is None else self.normalizer.center(actions)
@@ -47,12 +52,15 @@ class VP2Predictor:
             raise ValueError(f"batch['video']: expected (N, n_ctx, H, W, 3), got {video.shape}")
         n, t = video.shape[:2]
         if t < self.num_context:
-            raise ValueError(f"batch['video']: {t} frames, fewer than num_context={self.num_context}")
+            raise ValueError(
+                f"batch['video']: {t} frames, fewer than num_context={self.num_context}"
+            )
         if not np.isfinite(video).all() or video.min() < 0 or video.max() > 1:
             raise ValueError("batch['video']: values must be finite and in [0, 1]")
         if actions.ndim != 3 or actions.shape[0] != n or actions.shape[1] < t:
             raise ValueError(
-                f"batch['actions']: expected (N={n}, n_ctx - 1 + horizon >= {t}, A), got {actions.shape}"
+                f"batch['actions']: expected (N={n}, n_ctx - 1 + horizon >= {t}, A), "
+                f"got {actions.shape}"
             )
         if not np.isfinite(actions).all():
             raise ValueError("batch['actions']: holds NaN or inf")

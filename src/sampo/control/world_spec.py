@@ -21,8 +21,8 @@ import numpy as np
 import torch
 from gymnasium import spaces
 
-from sampo.core.config import ConfigError
 from sampo.control.stepper import LatentStepper
+from sampo.core.config import ConfigError
 from sampo.data.actions import ActionNormalizer
 from sampo.data.meta import DatasetMeta
 from sampo.data.store import EpisodeStore
@@ -48,9 +48,13 @@ class WorldEnvConfig:
         if self.max_episode_steps < 1:
             raise ConfigError(f"env.max_episode_steps: must be >= 1, got {self.max_episode_steps}")
         if not 0.0 <= self.success_threshold <= 1.0:
-            raise ConfigError(f"env.success_threshold: must be in [0, 1], got {self.success_threshold}")
+            raise ConfigError(
+                f"env.success_threshold: must be in [0, 1], got {self.success_threshold}"
+            )
         if self.obs_type not in OBS_TYPES:
-            raise ConfigError(f"env.obs_type: must be one of {'|'.join(OBS_TYPES)}, got {self.obs_type!r}")
+            raise ConfigError(
+                f"env.obs_type: must be one of {'|'.join(OBS_TYPES)}, got {self.obs_type!r}"
+            )
 
 
 @dataclass
@@ -102,7 +106,9 @@ class WorldSpec:
         self.store = data if isinstance(data, EpisodeStore) else None
         meta = data.meta if isinstance(data, EpisodeStore) else data
         if not isinstance(meta, DatasetMeta):
-            raise TypeError(f"data: expected an EpisodeStore, its path or a DatasetMeta, got {type(data)}")
+            raise TypeError(
+                f"data: expected an EpisodeStore, its path or a DatasetMeta, got {type(data)}"
+            )
         self.meta = meta
         if meta.action_free:
             raise ValueError("data: the dataset is action-free; an environment needs actions")
@@ -112,16 +118,25 @@ class WorldSpec:
                 f"model.action_dim={mcfg.action_dim}"
             )
         if tuple(tokenizer.scales) != tuple(mcfg.scales):
-            raise ValueError(f"tokenizer: scales {tuple(tokenizer.scales)} differ from the model's {tuple(mcfg.scales)}")
+            raise ValueError(
+                f"tokenizer: scales {tuple(tokenizer.scales)} differ from the model's "
+                f"{tuple(mcfg.scales)}"
+            )
         if cfg.obs_type == "pixels_agent_pos" and model.heads.proprio is None:
-            raise ValueError("env.obs_type=pixels_agent_pos needs a proprioception head (model.proprio_dim > 0)")
+            raise ValueError(
+                "env.obs_type=pixels_agent_pos needs a proprioception head (model.proprio_dim > 0)"
+            )
         self.model, self.tokenizer = model, tokenizer
         self.normalizer = ActionNormalizer.from_meta(meta)
-        self.stepper = LatentStepper(model, tokenizer, list(cfg.ode_steps) or None, cfg.solver, cfg.dtype)
+        self.stepper = LatentStepper(
+            model, tokenizer, list(cfg.ode_steps) or None, cfg.solver, cfg.dtype
+        )
         self.image_shape = tuple(int(x) for x in meta.image_shape)
         self.proprio_dim = int(mcfg.proprio_dim)
         p = self.proprio_dim
-        mean = state_mean if state_mean is not None else (getattr(mcfg, "proprio_mean", None) or None)
+        mean = (
+            state_mean if state_mean is not None else (getattr(mcfg, "proprio_mean", None) or None)
+        )
         std = state_std if state_std is not None else (getattr(mcfg, "proprio_std", None) or None)
         self.state_mean = np.zeros(p, np.float32) if mean is None else np.asarray(mean, np.float32)
         self.state_std = np.ones(p, np.float32) if std is None else np.asarray(std, np.float32)
@@ -134,8 +149,8 @@ class WorldSpec:
     # ------------------------------------------------------------------ spaces
     def action_space(self) -> spaces.Box:
         m = self.meta
-        return spaces.Box(np.asarray(m.action_low, np.float32), np.asarray(m.action_high, np.float32),
-                          dtype=np.float32)  # fmt: skip
+        low, high = np.asarray(m.action_low, np.float32), np.asarray(m.action_high, np.float32)
+        return spaces.Box(low, high, dtype=np.float32)
 
     def observation_space(self) -> spaces.Space:
         pixels = spaces.Box(0, 255, self.image_shape, dtype=np.uint8)
@@ -158,7 +173,10 @@ class WorldSpec:
             raise ValueError(f"{where}: expected shape {want}, got {a.shape}")
         if not np.isfinite(a).all():
             raise ValueError(f"{where}: holds NaN or inf ({a.tolist()})")
-        lo, hi = np.asarray(self.meta.action_low, np.float32), np.asarray(self.meta.action_high, np.float32)
+        lo, hi = (
+            np.asarray(self.meta.action_low, np.float32),
+            np.asarray(self.meta.action_high, np.float32),
+        )
         clipped = np.clip(a, lo, hi)
         return clipped, bool(np.any(clipped != a))
 
@@ -182,13 +200,18 @@ class WorldSpec:
         if options.get("frames") is not None:
             return self._given_context(options)
         if self.store is None:
-            raise ValueError("options: no episode store was given, so reset needs options['frames']")
+            raise ValueError(
+                "options: no episode store was given, so reset needs options['frames']"
+            )
         tc = self.cfg.context
         if options.get("episode") is None:
             ep = int(self.episode_ids[int(rng.integers(len(self.episode_ids)))])
             length = self.store.episode(ep).frames.shape[0]
             if length < tc:
-                raise ValueError(f"{self.store.root}: episode {ep} has {length} frames, fewer than env.context={tc}")
+                raise ValueError(
+                    f"{self.store.root}: episode {ep} has {length} frames, fewer than "
+                    f"env.context={tc}"
+                )
             start = int(rng.integers(length - tc + 1))
         else:
             ep, start = int(options["episode"]), int(options.get("start") or 0)
@@ -198,9 +221,14 @@ class WorldSpec:
             raise ValueError(f"options['episode']: {self.store.root} has no episode {ep}") from None
         length = len(episode)
         if not 0 <= start <= length - tc:
-            raise ValueError(f"options['start']: {start} leaves no {tc} context frames in episode {ep} of {length}")
+            raise ValueError(
+                f"options['start']: {start} leaves no {tc} context frames in episode {ep} "
+                f"of {length}"
+            )
         sl = slice(start, start + tc)
-        acts = None if episode.actions is None else np.array(episode.actions[start : start + tc - 1])
+        acts = (
+            None if episode.actions is None else np.array(episode.actions[start : start + tc - 1])
+        )
         state = None
         if episode.state is not None and episode.state.shape[-1] == self.proprio_dim:
             state = np.array(episode.state[start + tc - 1], dtype=np.float32)
@@ -217,17 +245,24 @@ class WorldSpec:
         acts = options.get("actions")
         if tc > 1:
             if acts is None:
-                raise ValueError(f"options['actions']: {tc} context frames need {tc - 1} actions between them")
+                raise ValueError(
+                    f"options['actions']: {tc} context frames need {tc - 1} actions between them"
+                )
             acts = np.asarray(acts, dtype=np.float32)
             if acts.shape != (tc - 1, self.meta.action_dim):
-                raise ValueError(f"options['actions']: expected shape {(tc - 1, self.meta.action_dim)}, got {acts.shape}")
+                raise ValueError(
+                    f"options['actions']: expected shape {(tc - 1, self.meta.action_dim)}, "
+                    f"got {acts.shape}"
+                )
             if not np.isfinite(acts).all():
                 raise ValueError("options['actions']: holds NaN or inf")
         state = options.get("state")
         if state is not None:
             state = np.asarray(state, dtype=np.float32)
             if state.shape != (self.proprio_dim,):
-                raise ValueError(f"options['state']: expected shape ({self.proprio_dim},), got {state.shape}")
+                raise ValueError(
+                    f"options['state']: expected shape ({self.proprio_dim},), got {state.shape}"
+                )
         return Context(frames, acts if tc > 1 else None, state)
 
     def start(self, ctx: Context):
@@ -242,7 +277,8 @@ class WorldSpec:
             est = self.stepper.context_proprio(slot, pyr)
             if est is None and self.cfg.obs_type == "pixels_agent_pos":
                 raise ValueError(
-                    "options['state']: a one-frame context gives the proprioception head nothing to "
+                    "options['state']: a one-frame context gives the proprioception head "
+                    "nothing to "
                     "read; pass the state of that frame (or two or more frames)"
                 )
             pos = None if est is None else self.agent_pos(est)[0]
