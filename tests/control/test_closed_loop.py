@@ -11,7 +11,7 @@ import pytest
 from sampo.control.closed_loop import discounted_return, run_closed_loop
 from sampo.control.policies import CallablePolicy
 from sampo.control.world_env import WorldModelEnv
-from tests.control.world_kit import tiny_world
+from tests.helpers.task_world import tiny_world
 
 
 @pytest.fixture(scope="module")

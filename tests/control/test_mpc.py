@@ -17,7 +17,7 @@ from sampo.control.policies import CallablePolicy
 from sampo.core.config import ConfigError
 from sampo.data.actions import ActionNormalizer
 from sampo.world.rollout import rollout
-from tests.control.world_kit import tiny_world
+from tests.helpers.task_world import tiny_world
 
 LOW, HIGH = np.array([-2.0, 0.0]), np.array([2.0, 10.0])
 

@@ -10,7 +10,7 @@ import torch
 from sampo.control.closed_loop import run_closed_loop
 from sampo.control.policies import CallablePolicy, GymPolicy, LeRobotPolicy, Policy, as_chunk
 from sampo.control.world_env import WorldModelEnv
-from tests.control.world_kit import tiny_world
+from tests.helpers.task_world import tiny_world
 
 
 class QueueLeRobot:

@@ -10,7 +10,7 @@ from gymnasium.vector import AutoresetMode, SyncVectorEnv
 from sampo.control.stepper import LatentStepper
 from sampo.control.vector_env import WorldModelVectorEnv
 from sampo.control.world_env import WorldModelEnv
-from tests.control.world_kit import tiny_world
+from tests.helpers.task_world import tiny_world
 
 N = 3
 

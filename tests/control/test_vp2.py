@@ -10,7 +10,7 @@ import torch
 from sampo.control.vp2 import VP2Predictor
 from sampo.data.actions import ActionNormalizer
 from sampo.world.rollout import rollout
-from tests.control.world_kit import tiny_world
+from tests.helpers.task_world import tiny_world
 from tests.helpers.tiny_world import tiny_model
 
 

@@ -13,8 +13,9 @@ from gymnasium.utils.env_checker import check_env
 
 from sampo.control.world_env import WorldModelEnv
 from sampo.data.actions import ActionNormalizer
+from sampo.data.state import StateNormalizer
 from sampo.world.rollout import rollout
-from tests.control.world_kit import task_model, tiny_world
+from tests.helpers.task_world import task_model, tiny_world
 from tests.helpers.tiny_world import tiny_model, tiny_tokenizer
 
 
@@ -44,7 +45,8 @@ def test_steps_equal_a_rollout_of_the_same_actions(world):
     """Each step is one incremental key/value-cache step of Algorithm 2: with the same context,
     actions and noise, the env's frames, rewards, success and proprio equal rollout()'s."""
     model, tok, store = world
-    env = make_env(world, success_threshold=1.0, max_episode_steps=10)
+    ident = {"state_mean": [0.0, 0.0], "state_std": [1.0, 1.0]}  # compare with the raw head
+    env = make_env(world, success_threshold=1.0, max_episode_steps=10, **ident)
     obs, info = env.reset(seed=0, options={"episode": 2, "start": 3})
     ep = store.episode(2)
     assert np.array_equal(obs, ep.frames[4]) and info["episode"] == 2
@@ -131,17 +133,23 @@ def test_reward_success_truncation_and_termination(world):
 
 
 def test_agent_pos_from_the_head_in_stored_units(world):
-    env = make_env(
+    """The proprioception head learns the state normalised by the train split's statistics; the
+    env maps its output back with them (or with the statistics it is given)."""
+    _, _, store = world
+    given = make_env(
         world, obs_type="pixels_agent_pos", state_mean=[10.0, 20.0], state_std=[2.0, 4.0]
     )
-    obs, _ = env.reset(seed=0, options={"episode": 2, "start": 0})
-    np.testing.assert_allclose(obs["agent_pos"], world[2].episode(2).state[1])  # the stored state
-    obs, _, _, _, info = env.step(np.zeros(2, np.float32))
+    obs, _ = given.reset(seed=0, options={"episode": 2, "start": 0})
+    np.testing.assert_allclose(obs["agent_pos"], store.episode(2).state[1])  # the stored state
+    obs, _, _, _, info = given.step(np.zeros(2, np.float32))
     np.testing.assert_allclose(obs["agent_pos"], info["proprio"])
-    plain = make_env(world, obs_type="pixels_agent_pos")
-    plain.reset(seed=0, options={"episode": 2, "start": 0})
-    head = plain.step(np.zeros(2, np.float32))[4]["proprio"]
-    np.testing.assert_allclose(info["proprio"], head * [2.0, 4.0] + [10.0, 20.0], rtol=1e-5)
+    default = make_env(world, obs_type="pixels_agent_pos")
+    norm = StateNormalizer.from_store(store, "train")
+    np.testing.assert_allclose(default.world.state_mean, norm.mean)
+    assert norm.std.min() > 1.0  # the square moves: a real spread, not the identity
+    default.reset(seed=0, options={"episode": 2, "start": 0})
+    q = norm.normalize(default.step(np.zeros(2, np.float32))[4]["proprio"])  # the head's output
+    np.testing.assert_allclose(info["proprio"], q * [2.0, 4.0] + [10.0, 20.0], rtol=1e-4)
 
 
 def test_out_of_bounds_actions_are_clipped(world):

@@ -25,6 +25,7 @@ from sampo.control.stepper import LatentStepper
 from sampo.core.config import ConfigError
 from sampo.data.actions import ActionNormalizer
 from sampo.data.meta import DatasetMeta
+from sampo.data.state import StateNormalizer
 from sampo.data.store import EpisodeStore
 
 OBS_TYPES = ("pixels", "pixels_agent_pos")
@@ -87,8 +88,9 @@ class WorldSpec:
     ``data``: the episode store (or its path) the model was trained on, or just its
     :class:`DatasetMeta` (then every reset must pass ``frames`` in its options).
     ``state_mean`` / ``state_std`` (P,): how the proprioception head's output maps back to the
-    stored state, ``q * std + mean``; by default the model's own ``proprio_mean`` /
-    ``proprio_std`` when its config has them, else the identity.
+    stored state, ``q * std + mean``; by default the statistics training normalised it with
+    (:class:`sampo.data.state.StateNormalizer` of the store's ``train`` split), else (no store,
+    or no state in it) the identity.
     """
 
     def __init__(self, model, tokenizer, data, cfg: WorldEnvConfig | None = None,
@@ -134,17 +136,29 @@ class WorldSpec:
         self.image_shape = tuple(int(x) for x in meta.image_shape)
         self.proprio_dim = int(mcfg.proprio_dim)
         p = self.proprio_dim
-        mean = (
-            state_mean if state_mean is not None else (getattr(mcfg, "proprio_mean", None) or None)
+        if state_mean is None and state_std is None and p and self.store is not None:
+            norm = self._store_state_norm()
+            if norm is not None:
+                state_mean, state_std = norm.mean, norm.std
+        self.state_mean = (
+            np.zeros(p, np.float32) if state_mean is None else np.asarray(state_mean, np.float32)
         )
-        std = state_std if state_std is not None else (getattr(mcfg, "proprio_std", None) or None)
-        self.state_mean = np.zeros(p, np.float32) if mean is None else np.asarray(mean, np.float32)
-        self.state_std = np.ones(p, np.float32) if std is None else np.asarray(std, np.float32)
+        self.state_std = (
+            np.ones(p, np.float32) if state_std is None else np.asarray(state_std, np.float32)
+        )
         if self.state_mean.shape != (p,) or self.state_std.shape != (p,):
             raise ValueError(f"state_mean / state_std: need shape ({p},) (model.proprio_dim)")
         self.episode_ids = [] if self.store is None else self.store.episode_ids(cfg.split)
         if self.store is not None and not self.episode_ids:
             raise ValueError(f"{self.store.root}: split {cfg.split!r} holds no episodes")
+
+    def _store_state_norm(self) -> StateNormalizer | None:
+        """The statistics training normalised the state with (its ``train`` split), if the
+        store keeps a state of the head's size."""
+        first = self.store.episode(self.store.indices[0]) if len(self.store) else None
+        if first is None or first.state is None or first.state.shape[-1] != self.proprio_dim:
+            return None
+        return StateNormalizer.from_store(self.store, "train")
 
     # ------------------------------------------------------------------ spaces
     def action_space(self) -> spaces.Box:

@@ -21,6 +21,7 @@ from typing import Any
 import torch
 
 from sampo.core.config import ConfigError, load_config, read_preset
+from sampo.data.state import StateNormalizer
 from sampo.data.store import EpisodeStore
 from sampo.data.windows import WindowDataset
 from sampo.engine.config import TrainConfig
@@ -107,6 +108,28 @@ def _open_cache(cache_dir: str | Path | None, tokenizer, store):
     return LatentCache.open(cache_dir, tokenizer=tokenizer, store=store)
 
 
+# the labels each task head of section III-F learns from: head flag -> episode array
+HEAD_LABELS = {"reward_head": "rewards", "success_head": "success", "proprio_dim": "state"}
+
+
+def check_head_labels(cfg: WorldModelConfig, store: EpisodeStore, split: str) -> None:
+    """A task head is trained only where its labels exist: refuse a head the training episodes
+    give no labels for (it would stay at its initialisation), and a state of another size."""
+    ids = store.episode_ids(split) if split in store.meta.splits else store.indices
+    first = store.episode(ids[0]) if ids else None
+    for key, array in HEAD_LABELS.items():
+        if getattr(cfg, key) and (first is None or getattr(first, array) is None):
+            raise ConfigError(
+                f"model.{key}: the {split!r} episodes of {store.root} have no {array!r} array to "
+                f"train this head on; switch it off"
+            )
+    if cfg.proprio_dim and first.state.shape[-1] != cfg.proprio_dim:
+        raise ConfigError(
+            f"model.proprio_dim: {cfg.proprio_dim}, but the stored state of {store.root} has "
+            f"{first.state.shape[-1]} dimensions"
+        )
+
+
 def fit_model_config(cfg: WorldModelConfig, tokenizer, store: EpisodeStore) -> WorldModelConfig:
     """Take the latent geometry from the tokenizer and the action size from the dataset."""
     meta = store.meta
@@ -131,19 +154,22 @@ def window_latents(batch: dict[str, Any], tokenizer) -> torch.Tensor:
     return f0.reshape(*frames.shape[:2], *f0.shape[1:])
 
 
-def make_loss_fn(tokenizer, scales: list[int]):
-    """loss_fn(model, batch, state) for the engine: eq. (24) on one batch of windows."""
+def make_loss_fn(tokenizer, scales: list[int], state_norm: StateNormalizer | None = None):
+    """loss_fn(model, batch, state) for the engine: eq. (24) on one batch of windows; the
+    proprioception head learns the stored state normalised by ``state_norm``."""
 
     def loss_fn(model: WorldModel, batch: dict[str, Any], state: StepState):
         pyramid = build_pyramid(window_latents(batch, tokenizer), scales)
         ro = state.schedule
         rollout_batch = ro.enabled and ro.rollout_batch  # eq. 22-23 only on these batches
+        q = batch.get("state") if model.cfg.proprio_dim and state_norm is not None else None
         return model.loss(
             pyramid,
             batch.get("actions"),
             noop_mask=batch.get("noop_mask"),
             rewards=batch.get("rewards") if model.cfg.reward_head else None,
             success=batch.get("success") if model.cfg.success_head else None,
+            state=None if q is None else state_norm.normalize(q.float()),
             p_roll=ro.p_roll if rollout_batch else 0.0,
             rollout_k=ro.horizon if rollout_batch else 0,
             omega=ro.omega if rollout_batch else None,
@@ -177,6 +203,8 @@ def train_world_model(
     if len(ro.omega_scale) == 1:
         ro.omega_scale = list(ro.omega_scale) * cfg.model.num_scales
     d = cfg.data
+    check_head_labels(cfg.model, store, d.split)
+    state_norm = StateNormalizer.from_store(store, d.split) if cfg.model.proprio_dim else None
     dataset = WindowDataset(
         store, d.split, d.context, d.horizon, stride=d.stride,
         latents=latents, load_frames=latents is None,
@@ -202,7 +230,7 @@ def train_world_model(
     model = WorldModel(cfg.model)
     trainer = Trainer(
         model,
-        make_loss_fn(tok, list(cfg.model.scales)),
+        make_loss_fn(tok, list(cfg.model.scales), state_norm),
         dataset,
         out,
         cfg.train,
@@ -217,6 +245,7 @@ def train_world_model(
                 "dir": str(Path(data).resolve()),
                 "cache": None if cache is None else str(Path(cache).resolve()),
             },
+            "state_norm": None if state_norm is None else state_norm.to_json(),
             "tokenizer": str(Path(tokenizer).resolve()),
         },
     )
