@@ -1,7 +1,7 @@
-"""A tiny imagined world for the control and training tests: a synthetic episode store (a square
-pushed by actions in raw units [-2, 2] x [-2, 2], with rewards, success flags and the square's position as
-state) and a tiny random-weight world model with all three task heads, every weight moved off its
-initialisation so that heads and the ACVF gate are not silent."""
+"""A tiny imagined world for the control and training tests: a synthetic episode store (a
+square pushed by actions in raw units [-2, 2] x [-2, 2], with rewards, success flags and the
+square's position as state) and a tiny random-weight world model with all three task heads, every
+weight moved off its initialisation so that heads and the ACVF gate are not silent."""
 
 from __future__ import annotations
 
