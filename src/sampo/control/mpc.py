@@ -24,7 +24,7 @@ Settings (:class:`PlannerConfig`): VP²'s are ``samples=200, horizon=10, replan_
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -189,10 +189,3 @@ class MPCController:
         self._plan = self.last.actions
         self.decisions += 1
         return self._plan[: self.cfg.replan_every].copy()
-
-
-def with_overrides(cfg: PlannerConfig, **kw) -> PlannerConfig:
-    """``cfg`` with some fields replaced, validated."""
-    out = replace(cfg, **kw)
-    out.validate()
-    return out
