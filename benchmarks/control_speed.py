@@ -127,7 +127,7 @@ def main(argv: list[str] | None = None) -> dict:
             vec.reset(seed=0, options={"frames": frames, "actions": np.zeros((1, 2), np.float32)})
             act = rng.uniform(-40, 40, size=(n, 2)).astype(np.float32)
             vec.step(act)  # warm-up
-            sec, flops = timed(lambda: [vec.step(act) for _ in range(env_steps)], repeats)
+            sec, flops = timed(lambda v=vec, a=act: [v.step(a) for _ in range(env_steps)], repeats)
             report({"setting": "env", "envs": n, "steps": env_steps, "seconds": round(sec, 4),
                     "frames_per_s": round(n * env_steps / sec, 2), "flops": flops})  # fmt: skip
         norm = ActionNormalizer.from_meta(meta)
@@ -140,7 +140,7 @@ def main(argv: list[str] | None = None) -> dict:
         for name, pcfg, steps in plans:
             scorer = WorldModelScorer(model, tok, norm, steps=steps)
             scorer.set_context(frames, np.zeros((1, 2), np.float32))
-            one = lambda: optimize(scorer, meta.action_low, meta.action_high, pcfg)  # noqa: E731
+            one = lambda s=scorer, c=pcfg: optimize(s, meta.action_low, meta.action_high, c)  # noqa: E731
             sec, flops = timed(one, 1 if pcfg.samples >= 200 else repeats)
             imagined = pcfg.samples * pcfg.horizon * pcfg.iterations
             report({"setting": f"mpc/{name}", "samples": pcfg.samples, "horizon": pcfg.horizon,
