@@ -23,6 +23,7 @@ Writes benchmarks/results/control_speed.json (``--out``) atomically.
 from __future__ import annotations
 
 import argparse
+import os
 import shlex
 import statistics
 import sys
@@ -111,6 +112,7 @@ def main(argv: list[str] | None = None) -> dict:
     peak = {"float32": matmul_peak(torch.float32), "bfloat16": matmul_peak(torch.bfloat16)}
     print(f"matmul peak: fp32 {peak['float32'] / 1e9:.1f} GFLOP/s, "
           f"bf16 {peak['bfloat16'] / 1e9:.1f} GFLOP/s ({args.threads} thread(s))")  # fmt: skip
+    load_before = os.getloadavg()
     rng = np.random.default_rng(0)
     frames = rng.integers(0, 256, (2, size, size, 3), dtype=np.uint8)
     rows = []
@@ -155,6 +157,9 @@ def main(argv: list[str] | None = None) -> dict:
         "dtype": dtype, "preset": args.preset,
         "model_parameters": sum(p.numel() for p in model.parameters()),
         "peak_flops": {k: round(v) for k, v in peak.items()}, "results": rows,
+        # other work on the machine slows every number: the 1-minute load average before / after
+        "load_average": [round(load_before[0], 2), round(os.getloadavg()[0], 2)],
+        "cpus": os.cpu_count(),
     }  # fmt: skip
     out = Path(args.out or RESULTS / f"control_speed{'_quick' if args.quick else ''}.json")
     atomic_write_json(out, result)
