@@ -74,6 +74,12 @@ model:
   lambda_noop: 0.1
   lambda_roll: 0.5
   roll_ode_steps: 2
+  # task heads of section III-F, trained on PushT's labels: the coverage reward, success, and the
+  # stored agent position (normalised by the train split's statistics); the learned simulator of
+  # sampo.control reads them
+  reward_head: true
+  success_head: true
+  proprio_dim: 2
 train:
   steps: 3000
   batch_size: 8
