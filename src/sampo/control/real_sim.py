@@ -1,0 +1,238 @@
+"""Policies in the real ``gym-pusht`` simulator: chunked episodes, scores, state cloning.
+
+An episode starts from a fixed seed (episode ``i`` of a run with seed ``s`` is seeded from
+``SeedSequence([s, i])``, so every policy sees the same initial states, as in the data
+collection) or from a given scene. The policy maps the observation to a chunk of L actions, the
+chunk runs open loop, then the policy observes again (eq. 25-26), until ``steps`` actions ran or
+the block covers the goal (gym-pusht's success: coverage > 0.95, which ends the episode). Per step
+the coverage and gym-pusht's reward (coverage / 0.95, clipped to 1) are kept; the score of an
+episode is its final coverage, success, and return (sum of rewards).
+
+State cloning (:func:`clone_state` / :func:`restore_state`) copies the whole pymunk space,
+contact cache included, so a restored simulator continues bit for bit as the original would; a
+planner branches from the current state with it (:mod:`sampo.control.oracle_mpc`).
+"""
+
+from __future__ import annotations
+
+import copy
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from sampo.data.pusht_detect import WORLD
+
+_SLOT = type("EnvSlot", (), {})()  # stands for "the env" inside a saved state
+
+
+def make_env(image_size: int = 96, obs_type: str = "pixels_agent_pos"):
+    """The unwrapped gym-pusht environment (episode length is the caller's business)."""
+    import gym_pusht  # noqa: F401  (registers the environment)
+    import gymnasium as gym
+
+    if image_size < 8:
+        raise ValueError(f"image_size must be >= 8, got {image_size}")
+    kw = {"observation_width": image_size, "observation_height": image_size}
+    return gym.make(
+        "gym_pusht/PushT-v0", obs_type=obs_type, render_mode="rgb_array", **kw
+    ).unwrapped
+
+
+@dataclass
+class SimState:
+    """A saved gym-pusht state: the pymunk space (bodies, shapes, contacts) and the env's extras."""
+
+    objects: tuple  # (space, agent, block, block shapes), deep copies
+    goal_pose: np.ndarray
+    last_action: Any
+    n_contact_points: int
+
+
+def clone_state(env) -> SimState:
+    u = env.unwrapped
+    memo = {id(u): _SLOT}  # the collision callback is bound to the env: keep a slot for it
+    objects = copy.deepcopy((u.space, u.agent, u.block, u._block_shapes), memo)
+    return SimState(objects, np.array(u.goal_pose), copy.copy(u._last_action), u.n_contact_points)
+
+
+def restore_state(env, state: SimState) -> None:
+    """Put ``state`` into ``env`` (the env it came from or another gym-pusht env); reusable."""
+    u = env.unwrapped
+    space, agent, block, shapes = copy.deepcopy(state.objects, {id(_SLOT): u})
+    for body in space.bodies:
+        # pymunk unpickles a body's position before its centre of gravity, which leaves
+        # Chipmunk's internal centre (p) off by the rotated offset until the next step moves the
+        # body there: set the position again now that the centre is right
+        body.position = tuple(body.position)
+    u.space, u.agent, u.block, u._block_shapes = space, agent, block, shapes
+    u.goal_pose = np.array(state.goal_pose)
+    u._last_action = copy.copy(state.last_action)
+    u.n_contact_points = state.n_contact_points
+
+
+def set_scene(env, agent: np.ndarray, block_pose: np.ndarray) -> None:
+    """Reset to the agent position and block body pose (x, y, angle) exactly, at rest.
+
+    gym-pusht's ``reset_to_state`` sets the position before the angle, and the angle turns the
+    block about its centre of gravity, so the block does not end where it was asked; here the angle
+    is set first."""
+    u = env.unwrapped
+    agent, block_pose = np.asarray(agent, float), np.asarray(block_pose, float)
+    if agent.shape != (2,) or block_pose.shape != (3,) or not np.all(np.isfinite(block_pose)):
+        raise ValueError(f"set_scene: need agent (2,) and block_pose (3,), got {agent} {block_pose}")
+    u.reset()
+    u.agent.position = agent.tolist()
+    u.agent.velocity = (0.0, 0.0)
+    u.block.angle = float(block_pose[2])
+    u.block.position = block_pose[:2].tolist()
+    u.block.velocity, u.block.angular_velocity = (0.0, 0.0), 0.0
+    u.space.step(u.dt)  # as gym-pusht's reset does, so the state takes effect
+
+
+def coverage(env) -> float:
+    return float(env.unwrapped._get_coverage())
+
+
+@dataclass
+class RealSimConfig:
+    episodes: int = 10
+    steps: int = 200  # actions per episode at most (gym-pusht runs at 10 Hz)
+    seed: int = 0
+    image_size: int = 96
+    agent_pos: bool = False  # give the policy the agent position (proprioception) too
+    record_frames: bool = True
+
+    def validate(self) -> None:
+        if self.episodes < 1 or self.steps < 1:
+            raise ValueError(f"episodes and steps must be >= 1, got {self.episodes}, {self.steps}")
+
+
+@dataclass
+class EpisodeResult:
+    seed: int
+    initial_coverage: float
+    coverage: np.ndarray  # (T,) after each step
+    rewards: np.ndarray  # (T,)
+    actions: np.ndarray  # (T, 2) absolute targets sent to the simulator
+    success: bool
+    seconds: float
+    frames: np.ndarray | None = None  # (T + 1, H, W, 3) uint8
+    extras: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def final_coverage(self) -> float:
+        return float(self.coverage[-1]) if len(self.coverage) else self.initial_coverage
+
+    @property
+    def ret(self) -> float:
+        return float(self.rewards.sum())
+
+
+def episode_seeds(seed: int, index: int) -> tuple[int, int]:
+    """(env seed, policy seed) of episode ``index`` of a run with ``seed``."""
+    a, b = np.random.SeedSequence([seed, index]).generate_state(2)
+    return int(a), int(b)
+
+
+def _check_chunk(chunk: Any, name: str) -> np.ndarray:
+    a = np.asarray(chunk, dtype=np.float64)
+    if a.ndim != 2 or a.shape[1] != 2 or len(a) == 0:
+        raise ValueError(f"policy {name}: action chunk must be (L, 2), got shape {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"policy {name}: action chunk has non-finite values")
+    return a
+
+
+def run_episode(
+    policy,
+    env,
+    steps: int,
+    env_seed: int,
+    policy_seed: int,
+    agent_pos: bool = False,
+    record_frames: bool = True,
+    scene: tuple[np.ndarray, np.ndarray] | None = None,
+) -> EpisodeResult:
+    """One chunked closed-loop episode of ``policy`` in ``env`` (see the module docstring).
+
+    ``scene = (agent, block_pose)`` starts from that scene instead of the seed's random one. A
+    policy with ``needs_sim = True`` (the oracle planner) also gets ``obs["sim_state"]``."""
+    t0 = time.time()
+    u = env.unwrapped
+    obs, _ = u.reset(seed=env_seed)
+    if scene is not None:
+        set_scene(u, *scene)
+        obs = u.get_obs()
+    policy.reset(policy_seed)
+    name = getattr(policy, "name", type(policy).__name__)
+    frames = [obs["pixels"]] if record_frames else None
+    cov, rew, acts, success = [], [], [], False
+    c0 = coverage(u)
+    while len(acts) < steps and not success:
+        o = {"pixels": obs["pixels"], "agent_pos": obs["agent_pos"] if agent_pos else None}
+        if getattr(policy, "needs_sim", False):
+            o["sim_state"] = clone_state(u)
+        for a in _check_chunk(policy(o), name):
+            a = np.clip(a, 0.0, WORLD)
+            obs, r, term, _, info = u.step(a)
+            cov.append(info["coverage"])
+            rew.append(r)
+            acts.append(a)
+            if record_frames:
+                frames.append(obs["pixels"])
+            if term or len(acts) >= steps:
+                success = bool(term)
+                break
+    return EpisodeResult(
+        seed=env_seed,
+        initial_coverage=c0,
+        coverage=np.asarray(cov, dtype=np.float64),
+        rewards=np.asarray(rew, dtype=np.float64),
+        actions=np.asarray(acts, dtype=np.float32).reshape(-1, 2),
+        success=success,
+        seconds=time.time() - t0,
+        frames=np.stack(frames) if record_frames else None,
+    )
+
+
+def summarize(results: list[EpisodeResult]) -> dict[str, Any]:
+    """Mean / std final coverage, success rate, mean return and time over episodes."""
+    fc = np.array([r.final_coverage for r in results])
+    return {
+        "episodes": len(results),
+        "final_coverage": float(fc.mean()),
+        "final_coverage_std": float(fc.std()),
+        "success": float(np.mean([r.success for r in results])),
+        "return": float(np.mean([r.ret for r in results])),
+        "steps": float(np.mean([len(r.rewards) for r in results])),
+        "seconds_per_episode": float(np.mean([r.seconds for r in results])),
+        "per_episode_final_coverage": [round(float(x), 4) for x in fc],
+    }
+
+
+def evaluate_policies(
+    policies: dict[str, Any], cfg: RealSimConfig | None = None, progress: bool = False
+) -> tuple[dict[str, dict[str, Any]], dict[str, list[EpisodeResult]]]:
+    """Run every policy for ``cfg.episodes`` episodes from the same seeds; (summaries, episodes)."""
+    from tqdm import tqdm
+
+    cfg = cfg or RealSimConfig()
+    cfg.validate()
+    env = make_env(cfg.image_size)
+    episodes: dict[str, list[EpisodeResult]] = {}
+    bar = tqdm(total=len(policies) * cfg.episodes, desc="real sim", disable=not progress)
+    for name, policy in policies.items():
+        episodes[name] = []
+        for i in range(cfg.episodes):
+            env_seed, pol_seed = episode_seeds(cfg.seed, i)
+            episodes[name].append(
+                run_episode(
+                    policy, env, cfg.steps, env_seed, pol_seed, cfg.agent_pos, cfg.record_frames
+                )
+            )
+            bar.update(1)
+    bar.close()
+    env.close()
+    return {n: summarize(r) for n, r in episodes.items()}, episodes
