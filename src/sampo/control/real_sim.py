@@ -8,23 +8,30 @@ the block covers the goal (gym-pusht's success: coverage > 0.95, which ends the 
 the coverage and gym-pusht's reward (coverage / 0.95, clipped to 1) are kept; the score of an
 episode is its final coverage, success, and return (sum of rewards).
 
-State cloning (:func:`clone_state` / :func:`restore_state`) copies the whole pymunk space,
-contact cache included, so a restored simulator continues bit for bit as the original would; a
-planner branches from the current state with it (:mod:`sampo.control.oracle_mpc`).
+State cloning (:func:`clone_state` / :func:`restore_state`) copies the whole pymunk space through
+pymunk's own pickling (bodies, shapes, cached contacts with their impulses), so a planner can
+branch from the current state (:mod:`sampo.control.oracle_mpc`). Restoring one state twice gives
+identical runs, and a state saved without contacts continues bit for bit as the original. With
+contacts it is close but not exact: Chipmunk solves simultaneous contacts in the order its
+rebuilt spatial index finds them, which a copy does not keep. Measured on 20 contact states of
+the scripted pusher's episodes, the largest deviation over the next 8 steps: 0 in 6, under 0.01
+world units in 8 more, 0.2-1.4 in 4, 5.6 and 20 in the last two (a push that slips one way
+instead of the other).
 """
 
 from __future__ import annotations
 
 import copy
+import io
+import pickle
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from pymunk.vec2d import Vec2d
 
 from sampo.data.pusht_detect import WORLD
-
-_SLOT = type("EnvSlot", (), {})()  # stands for "the env" inside a saved state
 
 
 def make_env(image_size: int = 96, obs_type: str = "pixels_agent_pos"):
@@ -42,25 +49,54 @@ def make_env(image_size: int = 96, obs_type: str = "pixels_agent_pos"):
 
 @dataclass
 class SimState:
-    """A saved gym-pusht state: the pymunk space (bodies, shapes, contacts) and the env's extras."""
+    """A saved gym-pusht state: the pickled pymunk objects (space with bodies, shapes, contacts;
+    agent; block; block shapes) and the env's extras."""
 
-    objects: tuple  # (space, agent, block, block shapes), deep copies
+    data: bytes
     goal_pose: np.ndarray
     last_action: Any
     n_contact_points: int
+    agent: np.ndarray  # agent position (for readers that need no restore)
+
+
+class _Pickler(pickle.Pickler):
+    """Pickles the env's pymunk objects; the env itself (the collision callback is bound to it)
+    becomes a reference, filled in with the target env on restore."""
+
+    def __init__(self, f, env):
+        super().__init__(f, protocol=pickle.HIGHEST_PROTOCOL)
+        self.env = env
+
+    def persistent_id(self, obj):
+        return "env" if obj is self.env else None
+
+
+class _Unpickler(pickle.Unpickler):
+    def __init__(self, f, env):
+        super().__init__(f)
+        self.env = env
+
+    def persistent_load(self, pid):
+        return self.env
 
 
 def clone_state(env) -> SimState:
     u = env.unwrapped
-    memo = {id(u): _SLOT}  # the collision callback is bound to the env: keep a slot for it
-    objects = copy.deepcopy((u.space, u.agent, u.block, u._block_shapes), memo)
-    return SimState(objects, np.array(u.goal_pose), copy.copy(u._last_action), u.n_contact_points)
+    buf = io.BytesIO()
+    _Pickler(buf, u).dump((u.space, u.agent, u.block, u._block_shapes))
+    return SimState(
+        buf.getvalue(),
+        np.array(u.goal_pose),
+        copy.copy(u._last_action),
+        u.n_contact_points,
+        np.array(u.agent.position),
+    )
 
 
 def restore_state(env, state: SimState) -> None:
     """Put ``state`` into ``env`` (the env it came from or another gym-pusht env); reusable."""
     u = env.unwrapped
-    space, agent, block, shapes = copy.deepcopy(state.objects, {id(_SLOT): u})
+    space, agent, block, shapes = _Unpickler(io.BytesIO(state.data), u).load()
     for body in space.bodies:
         # pymunk unpickles a body's position before its centre of gravity, which leaves
         # Chipmunk's internal centre (p) off by the rotated offset until the next step moves the
@@ -72,6 +108,18 @@ def restore_state(env, state: SimState) -> None:
     u.n_contact_points = state.n_contact_points
 
 
+def physics_step(env, action: np.ndarray) -> None:
+    """gym-pusht's ``step`` without its coverage, observation and info: the PD controller and
+    the physics for one action (1 / (dt x control_hz) substeps), bit for bit the same state."""
+    u = env.unwrapped
+    u._last_action = action
+    u.n_contact_points = 0
+    for _ in range(int(1 / (u.dt * u.control_hz))):
+        acc = u.k_p * (action - u.agent.position) + u.k_v * (Vec2d(0, 0) - u.agent.velocity)
+        u.agent.velocity += acc * u.dt
+        u.space.step(u.dt)
+
+
 def set_scene(env, agent: np.ndarray, block_pose: np.ndarray) -> None:
     """Reset to the agent position and block body pose (x, y, angle) exactly, at rest.
 
@@ -81,7 +129,9 @@ def set_scene(env, agent: np.ndarray, block_pose: np.ndarray) -> None:
     u = env.unwrapped
     agent, block_pose = np.asarray(agent, float), np.asarray(block_pose, float)
     if agent.shape != (2,) or block_pose.shape != (3,) or not np.all(np.isfinite(block_pose)):
-        raise ValueError(f"set_scene: need agent (2,) and block_pose (3,), got {agent} {block_pose}")
+        raise ValueError(
+            f"set_scene: need agent (2,) and block_pose (3,), got {agent} {block_pose}"
+        )
     u.reset()
     u.agent.position = agent.tolist()
     u.agent.velocity = (0.0, 0.0)
@@ -92,7 +142,13 @@ def set_scene(env, agent: np.ndarray, block_pose: np.ndarray) -> None:
 
 
 def coverage(env) -> float:
+    """The share of the goal T that the block covers (gym-pusht's own computation)."""
     return float(env.unwrapped._get_coverage())
+
+
+def reward(cov: float, threshold: float = 0.95) -> float:
+    """gym-pusht's reward: coverage over the success threshold, clipped to [0, 1]."""
+    return float(np.clip(cov / threshold, 0.0, 1.0))
 
 
 @dataclass
@@ -119,7 +175,8 @@ class EpisodeResult:
     success: bool
     seconds: float
     frames: np.ndarray | None = None  # (T + 1, H, W, 3) uint8
-    extras: dict[str, Any] = field(default_factory=dict)
+    agent: np.ndarray | None = None  # (T + 1, 2) the simulator's agent position
+    block_pose: np.ndarray | None = None  # (T + 1, 3) the simulator's block pose (x, y, angle)
 
     @property
     def final_coverage(self) -> float:
@@ -165,10 +222,12 @@ def run_episode(
     if scene is not None:
         set_scene(u, *scene)
         obs = u.get_obs()
-    policy.reset(policy_seed)
+    if callable(getattr(policy, "reset", None)):
+        policy.reset(policy_seed)
     name = getattr(policy, "name", type(policy).__name__)
     frames = [obs["pixels"]] if record_frames else None
     cov, rew, acts, success = [], [], [], False
+    agent, pose = [np.array(u.agent.position)], [_pose(u)]
     c0 = coverage(u)
     while len(acts) < steps and not success:
         o = {"pixels": obs["pixels"], "agent_pos": obs["agent_pos"] if agent_pos else None}
@@ -180,6 +239,8 @@ def run_episode(
             cov.append(info["coverage"])
             rew.append(r)
             acts.append(a)
+            agent.append(np.array(u.agent.position))
+            pose.append(_pose(u))
             if record_frames:
                 frames.append(obs["pixels"])
             if term or len(acts) >= steps:
@@ -194,7 +255,13 @@ def run_episode(
         success=success,
         seconds=time.time() - t0,
         frames=np.stack(frames) if record_frames else None,
+        agent=np.asarray(agent),
+        block_pose=np.asarray(pose),
     )
+
+
+def _pose(u) -> np.ndarray:
+    return np.array([*u.block.position, u.block.angle])
 
 
 def summarize(results: list[EpisodeResult]) -> dict[str, Any]:

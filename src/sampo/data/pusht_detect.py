@@ -21,15 +21,20 @@ Pixel coordinates are (x = column, y = row) with pixel centres at integers; the 
 pixel coordinate p on an axis of n pixels is ``(p + 0.5) * 512 / n - 0.5`` (cv2's bilinear
 resize of pygame's canvas, whose pixel i is at world i).
 
-Measured errors (``tests/data/test_pusht_detect.py`` renders 200 random gym-pusht states per size
-and compares with the simulator's own state; median / max over the states):
+Measured errors (``benchmarks/pusht_detector.py``: 200 gym-pusht initial states per size, each
+after 0-5 random pushes, against the simulator's own state; median / 95th percentile /
+max):
 
-====  ===================  ===================  ==================
-size  agent (world units)  block (world units)  angle (degrees)
-====  ===================  ===================  ==================
-96    0.5 / 1.5            0.5 / 1.6            0.6 / 2.3
-64    0.6 / 2.8            0.7 / 2.8            0.9 / 4.0
-====  ===================  ===================  ==================
+====  ==================  ==================  ==================
+size  agent, world units  block, world units  angle, degrees
+====  ==================  ==================  ==================
+96    0.45 / 0.87 / 1.2   0.73 / 1.6 / 4.9    0.72 / 3.2 / 4.5
+64    0.60 / 1.4 / 1.8    0.87 / 2.3 / 5.6    1.0 / 4.6 / 10.5
+====  ==================  ==================  ==================
+
+The largest errors come from a block pushed into a wall, partly beyond the frame, and from a
+stem close to horizontal (rasterised edges; up to ~5 degrees at 96 px). Detecting costs 3.7 ms
+per 96-px frame and 2.1 ms per 64-px frame on one core of this machine (lightly loaded).
 
 Something not found gives NaN and a false visibility flag: the agent when less than
 ``min_agent_share`` of its disc is visible (it is drawn under the block and may leave the frame),
@@ -44,10 +49,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from sampo.data.pusht_policies import BLOCK_CENTROID
+
 WORLD = 512.0
 AGENT_RADIUS = 15.0
 BLOCK_AREA = 120.0 * 30.0 + 30.0 * 90.0  # the crossbar and the stem, world units^2
-BLOCK_CENTROID_LOCAL = np.array([0.0, 40.714])  # area centroid in the block's body frame
+# area centroid in the block's body frame (40.714; the data's rounded constant, for consistency)
+BLOCK_CENTROID_LOCAL = np.array(BLOCK_CENTROID, dtype=np.float64)
 # pygame fills a disc of centre c over pixels c - r .. c + r - 1: the drawn agent sits half a unit
 # up and left of the simulator's position (measured: -0.5 on both axes at 64 and 96 px)
 AGENT_DRAW_OFFSET = 0.5
@@ -77,7 +85,7 @@ class DetectConfig:
 
 @dataclass
 class PushTDetection:
-    """Per frame (leading batch shape ``B``): positions in pixels and in world units, NaN if lost."""
+    """Per frame (leading batch shape ``B``): positions in pixels and world units, NaN if lost."""
 
     agent_px: np.ndarray  # (*B, 2) agent centre, pixel (x, y)
     block_px: np.ndarray  # (*B, 2) block area centroid, pixel (x, y)
@@ -218,7 +226,7 @@ def detect(frames: np.ndarray, cfg: DetectConfig | None = None) -> PushTDetectio
 def _angle(
     m: np.ndarray, X: np.ndarray, Y: np.ndarray, c: np.ndarray, mass: np.ndarray
 ) -> np.ndarray:
-    """Block angle from the second moments (stem axis) and the third moment (which end is the bar)."""
+    """Block angle from the second moments (stem axis) and the third moment (where the bar is)."""
     safe = np.where(mass > 0, mass, 1.0)
     dx = X[None] - c[:, 0, None, None]
     dy = Y[None] - c[:, 1, None, None]
