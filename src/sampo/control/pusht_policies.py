@@ -19,8 +19,9 @@ Policies, best first (measured real-sim scores in docs/control.md):
   goal's; it ignores the angle) on the detected scene;
 - ``random``: smooth random motion (the data's OU process on the command);
 - ``hold``: stay where the agent is; the command carries ``jitter`` (std, world units, per axis;
-  0.5 by default, inside the data's near-null tolerance of 2 units) of noise, as a real
-  controller's would (issue 11: a no-op command should not be an exact zero).
+  0.5 by default, as the data's ``CollectConfig.hold_jitter``, inside the near-null tolerance of
+  2 units) of noise, as a real controller's would (issue 11: a no-op command is never exactly
+  zero).
 
 Within a chunk (executed open loop, eq. 25-26) each step's command is computed on the policy's
 own prediction of the scene: the agent follows gym-pusht's PD controller (:func:`agent_step`,
