@@ -1,0 +1,404 @@
+"""What every importer shares: options, the streaming import loop, resume, actions and metadata.
+
+An importer (one module per format) says what the source holds (:meth:`Importer.info`), lists its
+episodes cheaply (:meth:`Importer.refs`, no pixel decoded) and decodes one episode at a time
+(:meth:`Importer.load`). :func:`run_import` writes each episode into the store as soon as it is
+decoded (never the whole dataset in memory), skips the episodes an interrupted run already wrote,
+and finalises ``meta.json`` (bounds, no-op a_∅, statistics, splits) once all are there.
+
+Actions (paper section III-D): with ``relative_to=KEY`` the stored action is
+``a_t - state_KEY[t]`` (the raw action kept beside it as ``actions_raw``), and commanding the
+current state is the no-op, so a_∅ = 0 is explicit; ``noop=[...]`` gives an explicit a_∅;
+otherwise a_∅ is estimated as the median action over stationary steps (frames that do not
+change, :func:`sampo.data.actions.estimate_noop`), or marked absent when too few are found. The
+metadata's ``info.actions`` says which was done.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import json
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from sampo.data.actions import estimate_noop
+from sampo.data.meta import DatasetMeta, EpisodeRecord
+from sampo.data.importers.media import resize_frame
+from sampo.data.pusht import dataset_summary
+from sampo.data.splits import make_splits
+from sampo.data.store import (
+    EpisodeStore,
+    clean_partial_episodes,
+    episode_name,
+    read_meta,
+    write_episode,
+    write_meta,
+)
+from sampo.io import atomic_write_json
+
+SPLITS = ("train", "val", "test")
+
+
+@dataclass
+class ImportOptions:
+    """The flags every importer takes (and a few that only some formats read)."""
+
+    resize: int | None = None  # centre-crop to a square, then resize to N x N
+    camera: str | None = None  # which view, where a dataset has several
+    limit: int | None = None  # import only the first N episodes
+    relative_to: str | None = None  # store action - state[KEY], keep the raw action beside it
+    noop: list[float] | None = None  # explicit a_∅ in stored action units
+    fps: float | None = None  # override the frame rate (for sources that do not record it)
+    test_split: str = "test"  # the source split that becomes sampo's "test" split
+    test_list: str | None = None  # file naming the test episodes, one per line (RoboNet)
+    action_key: str | None = None  # which action field (RLDS, LeRobot)
+    action_dim: int | None = None  # pad with zeros / truncate actions to this dimension (RoboNet)
+    max_length: int | None = None  # split longer episodes into pieces (1X segments)
+    tolerance: float = 1e-3  # seconds between a parquet timestamp and its video frame (LeRobot)
+    still_threshold: float = 1.0  # mean |o_{t+1} - o_t| (0..255) below which a step is still
+    noop_min_steps: int = 20  # fewer stationary steps than this: a_∅ absent
+    val_fraction: float = 0.1
+    test_fraction: float = 0.1
+    seed: int = 0
+
+    def validate(self) -> None:
+        if self.resize is not None and self.resize < 8:
+            raise ValueError(f"--resize must be >= 8, got {self.resize}")
+        if self.limit is not None and self.limit < 1:
+            raise ValueError(f"--limit must be >= 1, got {self.limit}")
+        if self.max_length is not None and self.max_length < 2:
+            raise ValueError(f"--max-length must be >= 2, got {self.max_length}")
+        if self.fps is not None and self.fps <= 0:
+            raise ValueError(f"--fps must be positive, got {self.fps}")
+        if self.action_dim is not None and self.action_dim < 1:
+            raise ValueError(f"--action-dim must be >= 1, got {self.action_dim}")
+
+
+@dataclass
+class SourceInfo:
+    """What a source holds, known before any frame is decoded."""
+
+    source: str  # e.g. "BAIR robot pushing (softmotion30_44k)"
+    fps: float
+    action_dim: int  # raw action dimension, 0 for action-free data
+    action_names: list[str] = field(default_factory=list)
+    state_dims: dict[str, int] = field(default_factory=dict)  # state key -> dimension
+    cameras: list[str] = field(default_factory=list)
+    camera: str | None = None  # the view imported
+    info: dict[str, Any] = field(default_factory=dict)  # format-specific facts for meta.info
+
+
+@dataclass
+class EpisodeRef:
+    """One episode of the source, located but not decoded."""
+
+    key: str  # stable name in the source, e.g. "test/traj_0_to_255.tfrecords#3"
+    where: str  # what an error message names (file, record)
+    split: str | None = None  # the source's split, when it has one
+    payload: Any = None  # whatever the importer needs to load it
+
+
+@dataclass
+class SourceEpisode:
+    """One decoded episode: frames already resized, actions raw."""
+
+    frames: np.ndarray  # (T, H, W, 3) uint8
+    actions: np.ndarray | None = None  # (T-1, A) or (T, A)
+    states: dict[str, np.ndarray] = field(default_factory=dict)  # key -> (T, P)
+    instruction: str | None = None
+    rewards: np.ndarray | None = None  # (T-1,) or (T,)
+    extras: dict[str, np.ndarray] = field(default_factory=dict)
+
+
+class Importer:
+    """Base class of the format readers; see the module docstring."""
+
+    name = ""
+
+    def __init__(self, src: str | Path, opts: ImportOptions):
+        self.src = Path(src)
+        self.opts = opts
+        if not self.src.exists():
+            raise FileNotFoundError(f"{self.src}: source not found")
+
+    def info(self) -> SourceInfo:
+        raise NotImplementedError
+
+    def refs(self) -> Iterator[EpisodeRef]:
+        raise NotImplementedError
+
+    def load(self, ref: EpisodeRef) -> SourceEpisode:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        """Release open files (called once the import is over)."""
+
+    def run(self, out: str | Path, progress: bool = True) -> dict[str, Any]:
+        """Import into the store at ``out`` (:func:`run_import`)."""
+        return run_import(self, out, progress)
+
+    # helpers for subclasses
+    def resize(self, frame: np.ndarray) -> np.ndarray:
+        return resize_frame(frame, self.opts.resize)
+
+    def pick_camera(self, cameras: list[str], default: str, where: str) -> str:
+        cam = self.opts.camera or default
+        if cam not in cameras:
+            raise ValueError(f"{where}: no camera {cam!r} (has {', '.join(cameras) or 'none'})")
+        return cam
+
+
+def _settings(fmt: str, src: Path, opts: ImportOptions) -> dict[str, Any]:
+    return {"format": fmt, "src": str(src.resolve()), **dataclasses.asdict(opts)}
+
+
+def _clean_name(key: str) -> str:
+    return key.replace("/", "__")
+
+
+def run_import(
+    importer: Importer, out: str | Path, progress: bool = True
+) -> dict[str, Any]:
+    """Import every episode of ``importer`` into the store at ``out``; returns the summary.
+
+    Rerunning the same command resumes an interrupted import (episodes already complete in the
+    store are kept and not decoded again) or returns at once when the store is complete."""
+    opts, out = importer.opts, Path(out)
+    opts.validate()
+    settings = _settings(importer.name, importer.src, opts)
+    t0 = time.time()
+    if (out / "meta.json").exists():
+        old = read_meta(out)
+        if old.info.get("import") != settings:
+            raise ValueError(
+                f"{out / 'meta.json'}: a store imported with other settings is already there "
+                "(choose another --out, or delete it)"
+            )
+        if old.complete:
+            return dataset_summary(EpisodeStore.open(out))
+    elif out.exists() and any(out.iterdir()):
+        raise ValueError(f"{out}: directory exists and is not an episode store; choose another --out")
+    src_info = importer.info()
+    refs = list(itertools.islice(importer.refs(), opts.limit))
+    if not refs:
+        raise ValueError(f"{importer.src}: no episodes found for format {importer.name!r}")
+    meta = _base_meta(importer, src_info, settings)
+    if (out / "meta.json").exists():
+        meta.image_shape = read_meta(out).image_shape
+        write_meta(out, meta)
+    clean_partial_episodes(out)
+    records: list[EpisodeRecord] = []
+    bar = tqdm(total=len(refs), desc=f"import {importer.name}", unit="ep", disable=not progress)
+    frames_written = 0
+    try:
+        for i, ref in enumerate(refs):
+            info_path = out / "episodes" / episode_name(i) / "episode.json"
+            if info_path.exists():
+                length = json.loads(info_path.read_text())["length"]
+                records.append(EpisodeRecord(index=i, length=length, name=episode_name(i)))
+                bar.update(1)
+                continue
+            ep = importer.load(ref)
+            if not (out / "meta.json").exists():
+                meta.image_shape = tuple(int(x) for x in ep.frames.shape[1:])
+                write_meta(out, meta)
+            records.append(_write(out, i, ref, ep, meta, opts))
+            frames_written += len(ep.frames)
+            bar.update(1)
+            bar.set_postfix(frames=frames_written)
+    finally:
+        bar.close()
+        importer.close()
+    finalize_import(out, meta, records, refs, opts)
+    summary = dataset_summary(EpisodeStore.open(out))
+    seconds = time.time() - t0
+    summary["import_seconds"] = round(seconds, 2)
+    summary["frames_per_second"] = round(frames_written / max(seconds, 1e-9), 1)
+    atomic_write_json(out / "summary.json", summary)
+    return summary
+
+
+def _base_meta(importer: Importer, s: SourceInfo, settings: dict[str, Any]) -> DatasetMeta:
+    opts = importer.opts
+    a = s.action_dim
+    info = {
+        "import": settings,
+        "source": s.info,
+        "camera": s.camera,
+        "cameras": s.cameras,
+        "actions": {"relative_to": opts.relative_to, "names_raw": s.action_names} if a else {},
+    }
+    if a and opts.relative_to:
+        if opts.relative_to not in s.state_dims:
+            raise ValueError(
+                f"{importer.src}: --relative-to {opts.relative_to!r}: no such state "
+                f"(has {', '.join(s.state_dims) or 'none'})"
+            )
+        if s.state_dims[opts.relative_to] != a:
+            raise ValueError(
+                f"{importer.src}: --relative-to {opts.relative_to!r}: the state has "
+                f"{s.state_dims[opts.relative_to]} dimensions, the action {a}"
+            )
+    if opts.noop is not None and len(opts.noop) != a:
+        raise ValueError(f"--noop needs {a} values (the action dimension), got {len(opts.noop)}")
+    names = list(s.action_names) or [f"a{k}" for k in range(a)]
+    if opts.relative_to:
+        names = [f"{n}-{opts.relative_to}" for n in names]
+    return DatasetMeta(
+        fps=float(opts.fps or s.fps),
+        image_shape=(opts.resize, opts.resize, 3) if opts.resize else (1, 1, 3),
+        action_dim=a,
+        action_names=names if a else [],
+        action_low=[-1.0] * a,
+        action_high=[1.0] * a,
+        complete=False,
+        source=s.source,
+        fields=[],
+        info=info,
+    )
+
+
+def _write(
+    out: Path, index: int, ref: EpisodeRef, ep: SourceEpisode, meta: DatasetMeta, opts: ImportOptions
+) -> EpisodeRecord:
+    frames = np.asarray(ep.frames)
+    if frames.ndim != 4 or frames.shape[-1] != 3 or frames.dtype != np.uint8:
+        raise ValueError(f"{ref.where}: frames are {frames.shape} {frames.dtype}, not (T, H, W, 3)")
+    if tuple(frames.shape[1:]) != tuple(meta.image_shape):
+        raise ValueError(
+            f"{ref.where}: frames are {frames.shape[1]}x{frames.shape[2]}, earlier episodes "
+            f"{meta.image_shape[0]}x{meta.image_shape[1]}; pass --resize N"
+        )
+    T = frames.shape[0]
+    if T < 2:
+        raise ValueError(f"{ref.where}: episode has {T} frame(s); at least 2 are needed")
+    arrays: dict[str, np.ndarray | None] = {}
+    actions = None
+    if meta.action_dim:
+        if ep.actions is None:
+            raise ValueError(f"{ref.where}: no actions in this episode")
+        raw = np.asarray(ep.actions, dtype=np.float32)
+        if raw.ndim != 2 or raw.shape[0] not in (T - 1, T) or raw.shape[1] != meta.action_dim:
+            raise ValueError(
+                f"{ref.where}: field 'action' has shape {raw.shape}, expected "
+                f"({T - 1} or {T}, {meta.action_dim}) for {T} frames"
+            )
+        if not np.isfinite(raw).all():
+            raise ValueError(f"{ref.where}: field 'action' holds NaN or inf")
+        raw = raw[: T - 1]
+        actions = raw
+        if opts.relative_to:
+            state = np.asarray(ep.states[opts.relative_to], dtype=np.float32)
+            actions = raw - state[: T - 1]
+            arrays["actions_raw"] = raw
+    for key, st in ep.states.items():
+        st = np.asarray(st)
+        if st.shape[0] != T:
+            raise ValueError(f"{ref.where}: field {key!r} has {st.shape[0]} rows for {T} frames")
+    if ep.states:
+        main = opts.relative_to or next(iter(ep.states))
+        arrays["state"] = np.asarray(ep.states[main], dtype=np.float32)
+        for key, st in ep.states.items():
+            if key != main:
+                arrays[f"state.{_clean_name(key)}"] = np.asarray(st)
+    if ep.rewards is not None:
+        arrays["rewards"] = np.asarray(ep.rewards, dtype=np.float32)[: T - 1]
+    for key, value in ep.extras.items():
+        arrays[_clean_name(key)] = value
+    return write_episode(out, index, frames, actions, instruction=ep.instruction, **arrays)
+
+
+def finalize_import(
+    out: Path,
+    meta: DatasetMeta,
+    records: list[EpisodeRecord],
+    refs: list[EpisodeRef],
+    opts: ImportOptions,
+) -> DatasetMeta:
+    """Bounds, a_∅, statistics and splits of the written episodes; marks the store complete."""
+    meta.episodes = records
+    store = EpisodeStore(out, meta, {})
+    eps = (store._load(r) for r in records)
+    first = store._load(records[0])
+    meta.fields = sorted(
+        k for k in ("rewards", "state", "actions_raw") if getattr(first, k) is not None
+    )
+    if meta.action_dim:
+        acts = np.concatenate([np.asarray(store._load(r).actions) for r in records], axis=0)
+        a_info = meta.info["actions"]
+        if opts.noop is not None:
+            noop = np.asarray(opts.noop, dtype=np.float32)
+            meta.noop_source, a_info["noop"] = "explicit", "given with --noop"
+        elif opts.relative_to:
+            noop = np.zeros(meta.action_dim, dtype=np.float32)
+            meta.noop_source = "explicit"
+            a_info["noop"] = f"zero: commanding the current {opts.relative_to} holds still"
+        else:
+            noop = estimate_noop(
+                ((np.asarray(e.frames), np.asarray(e.actions)) for e in eps),
+                threshold=opts.still_threshold,
+                min_steps=opts.noop_min_steps,
+            )
+            meta.noop_source = "absent" if noop is None else "estimated"
+            a_info["noop"] = (
+                f"median action over stationary steps (mean |o_t+1 - o_t| < "
+                f"{opts.still_threshold}), section III-D"
+                if noop is not None
+                else f"absent: fewer than {opts.noop_min_steps} stationary steps"
+            )
+        meta.noop_action = None if noop is None else [float(x) for x in noop]
+        pool = acts if noop is None else np.concatenate([acts, noop[None]], axis=0)
+        lo, hi = pool.min(0).astype(np.float64), pool.max(0).astype(np.float64)
+        flat = hi - lo < 1e-6
+        lo[flat] -= 1.0
+        hi[flat] += 1.0
+        meta.action_low, meta.action_high = [float(x) for x in lo], [float(x) for x in hi]
+        meta.action_mean = [float(x) for x in acts.mean(0)]
+        meta.action_std = [float(x) for x in acts.std(0)]
+    meta.splits = source_splits(
+        [(r.index, ref.split) for r, ref in zip(records, refs)], opts
+    )
+    meta.info["sources"] = [ref.key for ref in refs]
+    meta.complete = True
+    write_meta(out, meta)
+    return meta
+
+
+def source_splits(labels: list[tuple[int, str | None]], opts: ImportOptions) -> dict[str, list[int]]:
+    """sampo's splits from the source's: ``opts.test_split`` becomes "test", "train" and "val"
+    stay, another source split keeps its name (prefixed ``source_`` when it would clash);
+    episodes without a source split, and a missing val split, are drawn by a seeded permutation
+    (:func:`sampo.data.splits.make_splits`)."""
+    groups: dict[str, list[int]] = {}
+    for i, s in labels:
+        if s is None:
+            name = ""
+        elif s == opts.test_split:
+            name = "test"
+        elif s in ("train", "val"):
+            name = s
+        else:
+            name = f"source_{s}" if s in SPLITS else s
+        groups.setdefault(name, []).append(i)
+    if set(groups) == {""}:
+        return make_splits(groups[""], opts.val_fraction, opts.test_fraction, opts.seed)
+    out = {k: list(v) for k, v in groups.items() if k}
+    if "" in groups:
+        sub = make_splits(
+            groups[""], opts.val_fraction, 0.0 if "test" in out else opts.test_fraction, opts.seed
+        )
+        for k, v in sub.items():
+            out[k] = sorted(out.get(k, []) + v)
+    if "val" not in out and out.get("train"):
+        sub = make_splits(out["train"], opts.val_fraction, 0.0, opts.seed)
+        out["train"], out["val"] = sub["train"], sub["val"]
+    for k in SPLITS:
+        out.setdefault(k, [])
+    return {k: sorted(v) for k, v in out.items()}
