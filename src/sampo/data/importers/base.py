@@ -148,8 +148,11 @@ class Importer:
     def resize(self, frame: np.ndarray) -> np.ndarray:
         return resize_frame(frame, self.opts.resize)
 
-    def pick_camera(self, cameras: list[str], default: str, where: str) -> str:
-        cam = self.opts.camera or default
+    def pick_camera(
+        self, cameras: list[str], default: str, where: str, requested: str | None = None
+    ) -> str:
+        """``requested`` (default: ``--camera``), else ``default``; must be one of ``cameras``."""
+        cam = requested or self.opts.camera or default
         if cam not in cameras:
             raise ValueError(f"{where}: no camera {cam!r} (has {', '.join(cameras) or 'none'})")
         return cam
