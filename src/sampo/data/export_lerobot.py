@@ -35,7 +35,7 @@ import numpy as np
 from tqdm import tqdm
 
 from sampo.data.store import EpisodeStore
-from sampo.io import atomic_write_json
+from sampo.core.io import atomic_write_json
 
 VIDEO_KEY = "observation.image"
 DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"

@@ -41,7 +41,7 @@ from sampo.data.store import (
     write_episode,
     write_meta,
 )
-from sampo.io import atomic_write_json
+from sampo.core.io import atomic_write_json
 
 SPLITS = ("train", "val", "test")
 
@@ -158,7 +158,7 @@ class Importer:
         return cam
 
 
-def _settings(fmt: str, src: Path, opts: ImportOptions) -> dict[str, Any]:
+def import_settings(fmt: str, src: Path, opts: ImportOptions) -> dict[str, Any]:
     return {"format": fmt, "src": str(src.resolve()), **dataclasses.asdict(opts)}
 
 
@@ -175,7 +175,7 @@ def run_import(
     store are kept and not decoded again) or returns at once when the store is complete."""
     opts, out = importer.opts, Path(out)
     opts.validate()
-    settings = _settings(importer.name, importer.src, opts)
+    settings = import_settings(importer.name, importer.src, opts)
     t0 = time.time()
     if (out / "meta.json").exists():
         old = read_meta(out)

@@ -33,7 +33,7 @@ import numpy as np
 
 from sampo.data.importers.base import EpisodeRef, Importer, SourceEpisode, SourceInfo
 from sampo.data.importers.media import decode_image, frames_at
-from sampo.io import read_json
+from sampo.core.io import read_json
 
 
 def column_array(table, name: str, where: str) -> np.ndarray:

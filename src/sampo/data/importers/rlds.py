@@ -31,7 +31,7 @@ import numpy as np
 from sampo.data.importers.base import EpisodeRef, Importer, SourceEpisode, SourceInfo
 from sampo.data.importers.media import decode_image
 from sampo.data.importers.tfrecord import ExampleReader, read_record, record_offsets
-from sampo.io import read_json
+from sampo.core.io import read_json
 
 _SHARD = re.compile(r"^(?P<name>.+)-(?P<split>[^-]+)\.tfrecord-(?P<i>\d{5})-of-(?P<n>\d{5})$")
 
