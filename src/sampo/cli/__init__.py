@@ -17,7 +17,16 @@ from sampo.core.config import ConfigError
 
 # Every command group: a module of this package with ``register(subparsers)``. A group that fails
 # to import is an error, never a silently missing command.
-COMMAND_MODULES = ["data", "tokenizer", "train", "eval", "metrics", "quickstart", "reproduce"]
+COMMAND_MODULES = [
+    "data",
+    "importers",
+    "tokenizer",
+    "train",
+    "eval",
+    "metrics",
+    "quickstart",
+    "reproduce",
+]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -34,8 +34,8 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from sampo.data.store import EpisodeStore
 from sampo.core.io import atomic_write_json
+from sampo.data.store import EpisodeStore
 
 VIDEO_KEY = "observation.image"
 DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
@@ -95,14 +95,19 @@ class _VideoFile:
 def _fps(store: EpisodeStore) -> int:
     fps = float(store.meta.fps)
     if abs(fps - round(fps)) > 1e-6:
-        raise ValueError(f"{store.root / 'meta.json'}: field 'fps' is {fps}; LeRobot needs an integer")
+        raise ValueError(
+            f"{store.root / 'meta.json'}: field 'fps' is {fps}; LeRobot needs an integer"
+        )
     return int(round(fps))
 
 
 def _stats(x: np.ndarray) -> dict[str, Any]:
     return {
-        "mean": x.mean(0).tolist(), "std": x.std(0).tolist(),
-        "min": x.min(0).tolist(), "max": x.max(0).tolist(), "count": [int(len(x))],
+        "mean": x.mean(0).tolist(),
+        "std": x.std(0).tolist(),
+        "min": x.min(0).tolist(),
+        "max": x.max(0).tolist(),
+        "count": [int(len(x))],
     }
 
 
@@ -110,17 +115,38 @@ def _tasks_table(tasks: list[str]):
     """meta/tasks.parquet as pandas writes it: column task_index, index "task"."""
     import pyarrow as pa
 
-    table = pa.table({"task_index": pa.array(range(len(tasks)), pa.int64()),
-                      "task": pa.array(tasks, pa.string())})
+    table = pa.table(
+        {
+            "task_index": pa.array(range(len(tasks)), pa.int64()),
+            "task": pa.array(tasks, pa.string()),
+        }
+    )
     pandas_meta = {
         "index_columns": ["task"],
-        "column_indexes": [{"name": None, "field_name": None, "pandas_type": "unicode",
-                            "numpy_type": "object", "metadata": {"encoding": "UTF-8"}}],
+        "column_indexes": [
+            {
+                "name": None,
+                "field_name": None,
+                "pandas_type": "unicode",
+                "numpy_type": "object",
+                "metadata": {"encoding": "UTF-8"},
+            }
+        ],
         "columns": [
-            {"name": "task_index", "field_name": "task_index", "pandas_type": "int64",
-             "numpy_type": "int64", "metadata": None},
-            {"name": "task", "field_name": "task", "pandas_type": "unicode",
-             "numpy_type": "object", "metadata": None},
+            {
+                "name": "task_index",
+                "field_name": "task_index",
+                "pandas_type": "int64",
+                "numpy_type": "int64",
+                "metadata": None,
+            },
+            {
+                "name": "task",
+                "field_name": "task",
+                "pandas_type": "unicode",
+                "numpy_type": "object",
+                "metadata": None,
+            },
         ],
         "creator": {"library": "pyarrow", "version": pa.__version__},
         "pandas_version": "2.2.0",
@@ -162,8 +188,9 @@ def export_lerobot(
         def flush_data():
             nonlocal data_rows, data_bytes, d_file
             if data_rows:
-                path = tmp / DATA_PATH.format(chunk_index=d_file // opts.chunks_size,
-                                              file_index=d_file % opts.chunks_size)
+                path = tmp / DATA_PATH.format(
+                    chunk_index=d_file // opts.chunks_size, file_index=d_file % opts.chunks_size
+                )
                 path.parent.mkdir(parents=True, exist_ok=True)
                 pq.write_table(pa.concat_tables(data_rows), path)
                 data_rows, data_bytes, d_file = [], 0, d_file + 1
@@ -199,24 +226,42 @@ def export_lerobot(
             frames = np.asarray(ep.frames)
             f = frames.reshape(-1, 3).astype(np.float64) / 255.0
             img_sum += np.stack([f.sum(0), (f**2).sum(0), np.full(3, len(f))])
-            img_min, img_max = np.minimum(img_min, f.min(0) * 255), np.maximum(img_max, f.max(0) * 255)
+            img_min, img_max = (
+                np.minimum(img_min, f.min(0) * 255),
+                np.maximum(img_max, f.max(0) * 255),
+            )
             if video is None:
-                video = _VideoFile(tmp / VIDEO_PATH.format(
-                    video_key=VIDEO_KEY, chunk_index=v_file // opts.chunks_size,
-                    file_index=v_file % opts.chunks_size), fps, H, W, opts)
+                video = _VideoFile(
+                    tmp
+                    / VIDEO_PATH.format(
+                        video_key=VIDEO_KEY,
+                        chunk_index=v_file // opts.chunks_size,
+                        file_index=v_file % opts.chunks_size,
+                    ),
+                    fps,
+                    H,
+                    W,
+                    opts,
+                )
             from_ts = video.frames / fps
             video.add(frames)
-            ep_rows.append({
-                "episode_index": k, "tasks": [task], "length": T,
-                "data/chunk_index": d_file // opts.chunks_size,
-                "data/file_index": d_file % opts.chunks_size,
-                "dataset_from_index": index, "dataset_to_index": index + T,
-                f"videos/{VIDEO_KEY}/chunk_index": v_file // opts.chunks_size,
-                f"videos/{VIDEO_KEY}/file_index": v_file % opts.chunks_size,
-                f"videos/{VIDEO_KEY}/from_timestamp": from_ts,
-                f"videos/{VIDEO_KEY}/to_timestamp": video.frames / fps,
-                "meta/episodes/chunk_index": 0, "meta/episodes/file_index": 0,
-            })
+            ep_rows.append(
+                {
+                    "episode_index": k,
+                    "tasks": [task],
+                    "length": T,
+                    "data/chunk_index": d_file // opts.chunks_size,
+                    "data/file_index": d_file % opts.chunks_size,
+                    "dataset_from_index": index,
+                    "dataset_to_index": index + T,
+                    f"videos/{VIDEO_KEY}/chunk_index": v_file // opts.chunks_size,
+                    f"videos/{VIDEO_KEY}/file_index": v_file % opts.chunks_size,
+                    f"videos/{VIDEO_KEY}/from_timestamp": from_ts,
+                    f"videos/{VIDEO_KEY}/to_timestamp": video.frames / fps,
+                    "meta/episodes/chunk_index": 0,
+                    "meta/episodes/file_index": 0,
+                }
+            )
             index += T
             data_rows.append(table)
             data_bytes += table.nbytes
@@ -233,40 +278,74 @@ def export_lerobot(
         pq.write_table(pa.Table.from_pylist(ep_rows), ep_path)
         pq.write_table(_tasks_table(tasks), tmp / "meta" / "tasks.parquet")
         mean = img_sum[0] / img_sum[2]
-        stats = {VIDEO_KEY: {
-            "mean": [[[float(x)]] for x in mean],
-            "std": [[[float(x)]] for x in np.sqrt(np.maximum(img_sum[1] / img_sum[2] - mean**2, 0))],
-            "min": [[[float(x) / 255]] for x in img_min], "max": [[[float(x) / 255]] for x in img_max],
-            "count": [int(img_sum[2][0])],
-        }}
+        stats = {
+            VIDEO_KEY: {
+                "mean": [[[float(x)]] for x in mean],
+                "std": [
+                    [[float(x)]] for x in np.sqrt(np.maximum(img_sum[1] / img_sum[2] - mean**2, 0))
+                ],
+                "min": [[[float(x) / 255]] for x in img_min],
+                "max": [[[float(x) / 255]] for x in img_max],
+                "count": [int(img_sum[2][0])],
+            }
+        }
         features: dict[str, Any] = {
             VIDEO_KEY: {
-                "dtype": "video", "shape": [H, W, 3], "names": ["height", "width", "channels"],
-                "info": {"video.height": H, "video.width": W,
-                         "video.codec": CODEC_NAMES.get(opts.vcodec, opts.vcodec),
-                         "video.pix_fmt": "yuv420p", "video.is_depth_map": False,
-                         "video.fps": fps, "video.channels": 3, "has_audio": False},
+                "dtype": "video",
+                "shape": [H, W, 3],
+                "names": ["height", "width", "channels"],
+                "info": {
+                    "video.height": H,
+                    "video.width": W,
+                    "video.codec": CODEC_NAMES.get(opts.vcodec, opts.vcodec),
+                    "video.pix_fmt": "yuv420p",
+                    "video.is_depth_map": False,
+                    "video.fps": fps,
+                    "video.channels": 3,
+                    "has_audio": False,
+                },
             },
         }
         if has_state:
             features["observation.state"] = {
-                "dtype": "float32", "shape": [int(state_all[0].shape[1])], "names": None, "fps": fps}
+                "dtype": "float32",
+                "shape": [int(state_all[0].shape[1])],
+                "names": None,
+                "fps": fps,
+            }
             stats["observation.state"] = _stats(np.concatenate(state_all))
         if m.action_dim:
-            features["action"] = {"dtype": "float32", "shape": [m.action_dim],
-                                  "names": list(m.action_names) or None, "fps": fps}
+            features["action"] = {
+                "dtype": "float32",
+                "shape": [m.action_dim],
+                "names": list(m.action_names) or None,
+                "fps": fps,
+            }
             stats["action"] = _stats(np.concatenate(acts_all))
         if has_reward:
             features["next.reward"] = {"dtype": "float32", "shape": [1], "names": None, "fps": fps}
-        for key, dtype in (("timestamp", "float32"), ("frame_index", "int64"),
-                           ("episode_index", "int64"), ("index", "int64"), ("task_index", "int64")):
+        for key, dtype in (
+            ("timestamp", "float32"),
+            ("frame_index", "int64"),
+            ("episode_index", "int64"),
+            ("index", "int64"),
+            ("task_index", "int64"),
+        ):
             features[key] = {"dtype": dtype, "shape": [1], "names": None, "fps": fps}
         info = {
-            "codebase_version": "v3.0", "robot_type": opts.robot_type, "total_episodes": len(ids),
-            "total_frames": index, "total_tasks": len(tasks), "chunks_size": opts.chunks_size,
-            "data_files_size_in_mb": opts.data_file_mb, "video_files_size_in_mb": opts.video_file_mb,
-            "fps": fps, "splits": {"train": f"0:{len(ids)}"}, "data_path": DATA_PATH,
-            "video_path": VIDEO_PATH, "features": features,
+            "codebase_version": "v3.0",
+            "robot_type": opts.robot_type,
+            "total_episodes": len(ids),
+            "total_frames": index,
+            "total_tasks": len(tasks),
+            "chunks_size": opts.chunks_size,
+            "data_files_size_in_mb": opts.data_file_mb,
+            "video_files_size_in_mb": opts.video_file_mb,
+            "fps": fps,
+            "splits": {"train": f"0:{len(ids)}"},
+            "data_path": DATA_PATH,
+            "video_path": VIDEO_PATH,
+            "features": features,
         }
         atomic_write_json(tmp / "meta" / "info.json", info)
         atomic_write_json(tmp / "meta" / "stats.json", stats)
@@ -274,5 +353,10 @@ def export_lerobot(
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    return {"path": str(dst), "episodes": len(ids), "frames": index,
-            "video_codec": opts.vcodec, "tasks": len(tasks)}
+    return {
+        "path": str(dst),
+        "episodes": len(ids),
+        "frames": index,
+        "video_codec": opts.vcodec,
+        "tasks": len(tasks),
+    }

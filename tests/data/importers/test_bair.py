@@ -31,10 +31,12 @@ def bair_video(rng, still=False):
 def write_bair(root, n_train=3, n_test=2, seed=0):
     rng = np.random.default_rng(seed)
     videos = {"train": [], "test": []}
-    for split, n, name in (("train", n_train, "traj_256_to_511.tfrecords"),
-                           ("test", n_test, "traj_0_to_255.tfrecords")):
+    for split, n, name in (
+        ("train", n_train, "traj_256_to_511.tfrecords"),
+        ("test", n_test, "traj_0_to_255.tfrecords"),
+    ):
         recs = []
-        for k in range(n):
+        for _ in range(n):
             feats, frames, actions, ee = bair_video(rng, still=(split == "train"))
             recs.append(example(feats))
             videos[split].append((frames, actions, ee))
@@ -85,7 +87,9 @@ def test_bair_resume_skips_written_episodes(tmp_path):
     write_bair(tmp_path)
     src, out = tmp_path / "softmotion30_44k", tmp_path / "out"
     import_dataset("bair", src, out, progress=False)
-    import shutil, json
+    import json
+    import shutil
+
     meta = json.loads((out / "meta.json").read_text())
     meta["complete"] = False
     (out / "meta.json").write_text(json.dumps(meta))
@@ -113,14 +117,18 @@ def test_bair_bad_input(tmp_path):
     flip = bytearray(data)
     flip[off + 500] ^= 0xFF
     bad.write_bytes(bytes(flip))
-    with pytest.raises(ValueError, match=r"traj_0_to_1.tfrecords: corrupt record at byte \d+ \(field 'data'"):
+    with pytest.raises(
+        ValueError, match=r"traj_0_to_1.tfrecords: corrupt record at byte \d+ \(field 'data'"
+    ):
         import_dataset("bair", bad, tmp_path / "o2", progress=False)
     # missing key / wrong shape
     rng = np.random.default_rng(1)
     feats, *_ = bair_video(rng)
     del feats["7/action"]
     write_tfrecord(bad, [example(feats)])
-    with pytest.raises(ValueError, match=r"traj_0_to_1.tfrecords \(record at byte 0\): missing feature '7/action'"):
+    with pytest.raises(
+        ValueError, match=r"traj_0_to_1.tfrecords \(record at byte 0\): missing feature '7/action'"
+    ):
         import_dataset("bair", bad, tmp_path / "o3", progress=False)
     feats, *_ = bair_video(rng)
     feats["3/image_aux1/encoded"] = feats["3/image_aux1/encoded"][:100]

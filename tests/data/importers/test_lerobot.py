@@ -21,8 +21,9 @@ FPS = 10
 
 
 def encode_mp4(path, frames, codec="libx264", start=0):
-    import av
     from fractions import Fraction
+
+    import av
 
     path.parent.mkdir(parents=True, exist_ok=True)
     with av.open(str(path), "w", format="mp4") as c:
@@ -40,8 +41,12 @@ def encode_mp4(path, frames, codec="libx264", start=0):
 
 def features(H, W):
     return {
-        "observation.images.top": {"dtype": "video", "shape": [H, W, 3], "names": ["height", "width", "channels"],
-                                   "info": {"video.fps": FPS, "video.codec": "h264", "video.pix_fmt": "yuv420p"}},
+        "observation.images.top": {
+            "dtype": "video",
+            "shape": [H, W, 3],
+            "names": ["height", "width", "channels"],
+            "info": {"video.fps": FPS, "video.codec": "h264", "video.pix_fmt": "yuv420p"},
+        },
         "observation.state": {"dtype": "float32", "shape": [2], "names": ["x", "y"]},
         "action": {"dtype": "float32", "shape": [2], "names": ["x", "y"]},
         "next.reward": {"dtype": "float32", "shape": [1], "names": None},
@@ -59,16 +64,18 @@ def pusht_like_episode(rng, T, ep, start_index):
     target = pos + rng.normal(size=(T, 2)).astype(np.float32)
     target[: T // 2] = pos[: T // 2]  # holding still for the first half
     fi = np.arange(T)
-    table = pa.table({
-        "observation.state": pa.array(list(pos), pa.list_(pa.float32(), 2)),
-        "action": pa.array(list(target), pa.list_(pa.float32(), 2)),
-        "next.reward": pa.array(rng.uniform(size=T).astype(np.float32)),
-        "timestamp": pa.array((fi / FPS).astype(np.float32)),
-        "frame_index": pa.array(fi, pa.int64()),
-        "episode_index": pa.array(np.full(T, ep), pa.int64()),
-        "index": pa.array(start_index + fi, pa.int64()),
-        "task_index": pa.array(np.zeros(T, np.int64)),
-    })
+    table = pa.table(
+        {
+            "observation.state": pa.array(list(pos), pa.list_(pa.float32(), 2)),
+            "action": pa.array(list(target), pa.list_(pa.float32(), 2)),
+            "next.reward": pa.array(rng.uniform(size=T).astype(np.float32)),
+            "timestamp": pa.array((fi / FPS).astype(np.float32)),
+            "frame_index": pa.array(fi, pa.int64()),
+            "episode_index": pa.array(np.full(T, ep), pa.int64()),
+            "index": pa.array(start_index + fi, pa.int64()),
+            "task_index": pa.array(np.zeros(T, np.int64)),
+        }
+    )
     return table, pos, target
 
 
@@ -86,18 +93,39 @@ def write_v21(root, lengths=(8, 11, 9), H=32, W=48, seed=0):
         eps.append((frames, pos, target))
     (root / "meta").mkdir(parents=True, exist_ok=True)
     info = {
-        "codebase_version": "v2.1", "robot_type": "2d pointer", "total_episodes": len(lengths),
-        "total_frames": index, "total_tasks": 1, "total_videos": len(lengths), "total_chunks": 1,
-        "chunks_size": 1000, "fps": FPS, "splits": {"train": f"0:{len(lengths)}"},
+        "codebase_version": "v2.1",
+        "robot_type": "2d pointer",
+        "total_episodes": len(lengths),
+        "total_frames": index,
+        "total_tasks": 1,
+        "total_videos": len(lengths),
+        "total_chunks": 1,
+        "chunks_size": 1000,
+        "fps": FPS,
+        "splits": {"train": f"0:{len(lengths)}"},
         "data_path": "data/chunk-{episode_chunk:03d}/episode_{episode_index:06d}.parquet",
-        "video_path": "videos/chunk-{episode_chunk:03d}/{video_key}/episode_{episode_index:06d}.mp4",
+        "video_path": "videos/chunk-{episode_chunk:03d}/{video_key}/"
+        "episode_{episode_index:06d}.mp4",
         "features": features(H, W),
     }
     (root / "meta/info.json").write_text(json.dumps(info))
-    (root / "meta/episodes.jsonl").write_text("".join(
-        json.dumps({"episode_index": e, "tasks": ["Push the T-shaped block onto the T-shaped target."],
-                    "length": T}) + "\n" for e, T in enumerate(lengths)))
-    (root / "meta/tasks.jsonl").write_text(json.dumps({"task_index": 0, "task": "Push the T-shaped block onto the T-shaped target."}) + "\n")
+    (root / "meta/episodes.jsonl").write_text(
+        "".join(
+            json.dumps(
+                {
+                    "episode_index": e,
+                    "tasks": ["Push the T-shaped block onto the T-shaped target."],
+                    "length": T,
+                }
+            )
+            + "\n"
+            for e, T in enumerate(lengths)
+        )
+    )
+    (root / "meta/tasks.jsonl").write_text(
+        json.dumps({"task_index": 0, "task": "Push the T-shaped block onto the T-shaped target."})
+        + "\n"
+    )
     return eps
 
 
@@ -115,32 +143,46 @@ def write_v30(root, lengths=(8, 11, 9, 7), per_file=2, H=32, W=48, seed=0):
             tables.append(table)
             frames_all.append(frames)
             eps.append((frames, pos, target))
-            rows.append({
-                "episode_index": ep, "tasks": [f"task {ep % 2}"], "length": T,
-                "data/chunk_index": 0, "data/file_index": file_index,
-                "dataset_from_index": index, "dataset_to_index": index + T,
-                "videos/observation.images.top/chunk_index": 0,
-                "videos/observation.images.top/file_index": file_index,
-                "videos/observation.images.top/from_timestamp": ts,
-                "videos/observation.images.top/to_timestamp": ts + T / FPS,
-                "stats/action/mean": [0.0, 0.0],
-            })
+            rows.append(
+                {
+                    "episode_index": ep,
+                    "tasks": [f"task {ep % 2}"],
+                    "length": T,
+                    "data/chunk_index": 0,
+                    "data/file_index": file_index,
+                    "dataset_from_index": index,
+                    "dataset_to_index": index + T,
+                    "videos/observation.images.top/chunk_index": 0,
+                    "videos/observation.images.top/file_index": file_index,
+                    "videos/observation.images.top/from_timestamp": ts,
+                    "videos/observation.images.top/to_timestamp": ts + T / FPS,
+                    "stats/action/mean": [0.0, 0.0],
+                }
+            )
             index += T
             ts += T / FPS
         p = root / f"data/chunk-000/file-{file_index:03d}.parquet"
         p.parent.mkdir(parents=True, exist_ok=True)
         pq.write_table(pa.concat_tables(tables), p)
-        encode_mp4(root / f"videos/observation.images.top/chunk-000/file-{file_index:03d}.mp4",
-                   np.concatenate(frames_all))
+        encode_mp4(
+            root / f"videos/observation.images.top/chunk-000/file-{file_index:03d}.mp4",
+            np.concatenate(frames_all),
+        )
     half = len(rows) // 2
     for k, part in enumerate((rows[:half], rows[half:])):
         p = root / f"meta/episodes/chunk-000/file-{k:03d}.parquet"
         p.parent.mkdir(parents=True, exist_ok=True)
         pq.write_table(pa.Table.from_pylist(part), p)
     info = {
-        "codebase_version": "v3.0", "robot_type": "2d pointer", "total_episodes": len(lengths),
-        "total_frames": index, "total_tasks": 2, "chunks_size": 1000, "fps": FPS,
-        "data_files_size_in_mb": 100, "video_files_size_in_mb": 200,
+        "codebase_version": "v3.0",
+        "robot_type": "2d pointer",
+        "total_episodes": len(lengths),
+        "total_frames": index,
+        "total_tasks": 2,
+        "chunks_size": 1000,
+        "fps": FPS,
+        "data_files_size_in_mb": 100,
+        "video_files_size_in_mb": 200,
         "splits": {"train": f"0:{len(lengths) - 1}", "test": f"{len(lengths) - 1}:{len(lengths)}"},
         "data_path": "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet",
         "video_path": "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4",
@@ -180,14 +222,23 @@ def test_lerobot_bad_input(tmp_path):
     (root / "meta/info.json").write_text(json.dumps(info))
     t = pq.read_table(root / "data/chunk-000/file-001.parquet").drop_columns(["action"])
     pq.write_table(t, root / "data/chunk-000/file-001.parquet")
-    with pytest.raises(ValueError, match=r"data/chunk-000/file-001.parquet \(episode 2\): missing column 'action'"):
+    with pytest.raises(
+        ValueError, match=r"data/chunk-000/file-001.parquet \(episode 2\): missing column 'action'"
+    ):
         import_dataset("lerobot", root, tmp_path / "o2", progress=False)
     write_v30(root)
     t = pq.read_table(root / "data/chunk-000/file-000.parquet")
-    t = t.set_column(t.column_names.index("timestamp"), "timestamp",
-                     pa.array(t.column("timestamp").to_numpy() + np.float32(0.05)))
+    t = t.set_column(
+        t.column_names.index("timestamp"),
+        "timestamp",
+        pa.array(t.column("timestamp").to_numpy() + np.float32(0.05)),
+    )
     pq.write_table(t, root / "data/chunk-000/file-000.parquet")
-    with pytest.raises(ValueError, match=r"file-000.mp4 \(episode 0\): no video frame within 0.001 s of timestamp 0.050000 \(field 'timestamp'"):
+    with pytest.raises(
+        ValueError,
+        match=r"file-000.mp4 \(episode 0\): no video frame within 0.001 s of timestamp "
+        r"0.050000 \(field 'timestamp'",
+    ):
         import_dataset("lerobot", root, tmp_path / "o3", progress=False)
     write_v30(root)
     v = root / "videos/observation.images.top/chunk-000/file-001.mp4"
@@ -198,16 +249,24 @@ def test_lerobot_bad_input(tmp_path):
 
 def make_store(root, n=5, T=12, H=64, W=64, seed=0):
     rng = np.random.default_rng(seed)
-    meta = DatasetMeta(fps=10.0, image_shape=(H, W, 3), action_dim=3, action_names=["a", "b", "c"],
-                       action_low=[-3.0] * 3, action_high=[3.0] * 3, noop_action=[0.0] * 3,
-                       noop_source="explicit")
+    meta = DatasetMeta(
+        fps=10.0,
+        image_shape=(H, W, 3),
+        action_dim=3,
+        action_names=["a", "b", "c"],
+        action_low=[-3.0] * 3,
+        action_high=[3.0] * 3,
+        noop_action=[0.0] * 3,
+        noop_source="explicit",
+    )
     data = []
     for i in range(n):
         frames = smooth_frames(rng, T + i, H, W)
         actions = rng.normal(size=(T + i - 1, 3)).astype(np.float32)
         state = rng.normal(size=(T + i, 2)).astype(np.float32)
-        meta.episodes.append(write_episode(root, i, frames, actions, instruction=f"task {i % 2}",
-                                           state=state))
+        meta.episodes.append(
+            write_episode(root, i, frames, actions, instruction=f"task {i % 2}", state=state)
+        )
         data.append((frames, actions, state))
     meta.splits = make_splits(list(range(n)))
     write_meta(root, meta)
@@ -222,7 +281,10 @@ def test_export_then_import_round_trip(tmp_path, vcodec):
     assert s["episodes"] == 5 and s["frames"] == sum(len(d[0]) for d in data)
     info = json.loads((tmp_path / "lr/meta/info.json").read_text())
     assert info["codebase_version"] == "v3.0"
-    assert info["features"]["observation.image"]["info"]["video.codec"] == {"libsvtav1": "av1", "libx264": "h264"}[vcodec]
+    assert (
+        info["features"]["observation.image"]["info"]["video.codec"]
+        == {"libsvtav1": "av1", "libx264": "h264"}[vcodec]
+    )
     n_files = len(list((tmp_path / "lr/videos/observation.image").glob("chunk-000/file-*.mp4")))
     assert n_files > 1 or vcodec == "libsvtav1"  # SVT-AV1's lookahead holds packets back
     tasks = pq.read_table(tmp_path / "lr/meta/tasks.parquet")

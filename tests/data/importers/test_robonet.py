@@ -19,7 +19,9 @@ def smooth_frames(rng, T, h=48, w=64):
     out = []
     for t in range(T):
         p = rng.uniform(0, 2 * np.pi, 3)
-        img = np.stack([128 + 100 * np.sin(x / 9 + p[c] + t / 3) * np.cos(y / 11) for c in range(3)], -1)
+        img = np.stack(
+            [128 + 100 * np.sin(x / 9 + p[c] + t / 3) * np.cos(y / 11) for c in range(3)], -1
+        )
         out.append(img.clip(0, 255).astype(np.uint8))
     return np.stack(out)
 
@@ -117,7 +119,9 @@ def test_robonet_bad_input(tmp_path):
     trunc = tmp_path / "b" / "t.hdf5"
     trunc.parent.mkdir()
     trunc.write_bytes(data[: len(data) // 2])
-    with pytest.raises(ValueError, match=r"b/t.hdf5: (not a readable hdf5 file|field .* unreadable)"):
+    with pytest.raises(
+        ValueError, match=r"b/t.hdf5: (not a readable hdf5 file|field .* unreadable)"
+    ):
         import_dataset("robonet", trunc, tmp_path / "o1", progress=False)
     with h5py.File(p, "a") as f:
         del f["policy/actions"]

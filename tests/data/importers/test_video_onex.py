@@ -22,7 +22,13 @@ def write_cityscapes(root, rng, cities=("aachen", "bremen"), seqs=2, T=30, h=16,
             frames = rng.integers(0, 255, (T, h, w, 3), dtype=np.uint8)
             seq = 19 * s + 3
             for t in range(T):
-                p = root / "leftImg8bit_sequence" / split / city / f"{city}_{seq:06d}_{t + 7:06d}_leftImg8bit.png"
+                p = (
+                    root
+                    / "leftImg8bit_sequence"
+                    / split
+                    / city
+                    / f"{city}_{seq:06d}_{t + 7:06d}_leftImg8bit.png"
+                )
                 p.parent.mkdir(parents=True, exist_ok=True)
                 Image.fromarray(frames[t]).save(p)
             out[(split, city, seq)] = frames
@@ -32,7 +38,9 @@ def write_cityscapes(root, rng, cities=("aachen", "bremen"), seqs=2, T=30, h=16,
 def test_cityscapes_sequences(tmp_path):
     seqs = write_cityscapes(tmp_path, np.random.default_rng(0))
     opts = ImportOptions(test_split="val")
-    import_dataset("video", tmp_path / "leftImg8bit_sequence", tmp_path / "out", opts, progress=False)
+    import_dataset(
+        "video", tmp_path / "leftImg8bit_sequence", tmp_path / "out", opts, progress=False
+    )
     store = EpisodeStore.open(tmp_path / "out", verify=True)
     m = store.meta
     assert m.action_free and m.noop_source == "absent" and len(store) == 4 and m.fps == 17
@@ -48,7 +56,9 @@ def test_video_files_resize_and_bad_input(tmp_path):
     clips = [smooth_frames(rng, 9 + k, 48, 64) for k in range(2)]
     for k, c in enumerate(clips):
         encode_mp4(tmp_path / "clips" / f"clip{k}.mp4", c)
-    import_dataset("video", tmp_path / "clips", tmp_path / "out", ImportOptions(resize=32), progress=False)
+    import_dataset(
+        "video", tmp_path / "clips", tmp_path / "out", ImportOptions(resize=32), progress=False
+    )
     store = EpisodeStore.open(tmp_path / "out")
     assert store.meta.image_shape == (32, 32, 3) and store.meta.fps == 10
     assert [len(store.episode(i)) for i in store.indices] == [9, 10]
@@ -89,13 +99,18 @@ def test_1x_raw_video(tmp_path):
     assert len(store) == 4 and m.fps == 30 and m.action_dim == 25 and m.image_shape == (32, 32, 3)
     assert m.noop_source == "explicit"
     k = 0
-    for seg, states, frames in data:
+    for _seg, states, frames in data:
         for a, b in ((0, 7), (7, 12)):
             ep = store.episode(k)
             np.testing.assert_array_equal(ep.state, states[a:b])
             np.testing.assert_array_equal(ep.actions_raw, states[a + 1 : b])  # a_t = s_{t+1}
             np.testing.assert_allclose(ep.actions, states[a + 1 : b] - states[a : b - 1])
-            small = np.stack([np.asarray(Image.fromarray(f).resize((32, 32), Image.Resampling.BICUBIC)) for f in frames[a:b]])
+            small = np.stack(
+                [
+                    np.asarray(Image.fromarray(f).resize((32, 32), Image.Resampling.BICUBIC))
+                    for f in frames[a:b]
+                ]
+            )
             assert psnr(ep.frames, small) > 30
             k += 1
 
@@ -104,9 +119,18 @@ def test_1x_max_length_and_bad_input(tmp_path):
     root = tmp_path / "d"
     write_1x_raw(root, np.random.default_rng(3), shards=1)
     import_dataset("1x", root, tmp_path / "out", ImportOptions(max_length=3), progress=False)
-    assert [len(e) for e in map(EpisodeStore.open(tmp_path / "out").episode, range(4))] == [3, 3, 3, 2]
+    assert [len(e) for e in map(EpisodeStore.open(tmp_path / "out").episode, range(4))] == [
+        3,
+        3,
+        3,
+        2,
+    ]
     (root / "metadata_0.json").write_text(json.dumps({"shard_num_frames": 13}))
-    with pytest.raises(ValueError, match=r"segment_idx_0.bin: 48 bytes, metadata_0.json field 'shard_num_frames' says 13 frames"):
+    with pytest.raises(
+        ValueError,
+        match=r"segment_idx_0.bin: 48 bytes, metadata_0.json field 'shard_num_frames' says 13 "
+        r"frames",
+    ):
         import_dataset("1x", root, tmp_path / "o2", progress=False)
     (root / "metadata_0.json").write_text(json.dumps({"frames": 12}))
     with pytest.raises(ValueError, match=r"metadata_0.json: missing field 'shard_num_frames'"):
@@ -118,15 +142,23 @@ def test_1x_tokens_v11(tmp_path):
     root = tmp_path / "train_v1.1"
     (root / "actions").mkdir(parents=True)
     n = 20
-    (root / "metadata.json").write_text(json.dumps({"num_images": n, "s": 16, "vocab_size": 262144,
-                                                    "hz": 30, "token_dtype": "uint32"}))
+    (root / "metadata.json").write_text(
+        json.dumps(
+            {"num_images": n, "s": 16, "vocab_size": 262144, "hz": 30, "token_dtype": "uint32"}
+        )
+    )
     tokens = rng.integers(0, 2**18, (n, 16, 16)).astype(np.uint32)
     tokens.tofile(root / "video.bin")
     seg = np.repeat(np.array([4, 5, 9], np.int32), [8, 7, 5])
     seg.tofile(root / "segment_ids.bin")
     acts = {}
-    for name, dim in (("joint_pos", 21), ("driving_command", 2), ("neck_desired", 1),
-                      ("l_hand_closure", 1), ("r_hand_closure", 1)):
+    for name, dim in (
+        ("joint_pos", 21),
+        ("driving_command", 2),
+        ("neck_desired", 1),
+        ("l_hand_closure", 1),
+        ("r_hand_closure", 1),
+    ):
         acts[name] = rng.normal(size=(n, dim)).astype(np.float32)
         acts[name].tofile(root / "actions" / f"{name}.bin")
     head = import_dataset("1x", root, tmp_path / "out", progress=False)
@@ -137,5 +169,8 @@ def test_1x_tokens_v11(tmp_path):
     np.testing.assert_array_equal(z["actions"][:, :21], acts["joint_pos"][8:15])
     assert z["actions"].shape == (7, 26)
     (root / "segment_ids.bin").write_bytes(seg.tobytes()[:-4])
-    with pytest.raises(ValueError, match=r"segment_ids.bin: 76 bytes, metadata.json field 'num_images' says 20 frames"):
+    with pytest.raises(
+        ValueError,
+        match=r"segment_ids.bin: 76 bytes, metadata.json field 'num_images' says 20 frames",
+    ):
         import_dataset("1x", root, tmp_path / "o2", progress=False)

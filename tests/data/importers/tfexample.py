@@ -44,11 +44,15 @@ def _build():
         ],
         oneof="kind",
     )
-    feats = msg("Features", [("feature", 1, _F.TYPE_MESSAGE, rep, ".tensorflow.Features.FeatureEntry")])
+    feats = msg(
+        "Features", [("feature", 1, _F.TYPE_MESSAGE, rep, ".tensorflow.Features.FeatureEntry")]
+    )
     entry = feats.nested_type.add(name="FeatureEntry")
     entry.options.map_entry = True
     entry.field.add(name="key", number=1, type=_F.TYPE_STRING, label=opt)
-    entry.field.add(name="value", number=2, type=_F.TYPE_MESSAGE, label=opt, type_name=".tensorflow.Feature")
+    entry.field.add(
+        name="value", number=2, type=_F.TYPE_MESSAGE, label=opt, type_name=".tensorflow.Feature"
+    )
     msg("Example", [("features", 1, _F.TYPE_MESSAGE, opt, ".tensorflow.Features")])
     pool = descriptor_pool.DescriptorPool()
     pool.Add(fdp)

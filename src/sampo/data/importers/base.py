@@ -28,9 +28,10 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from sampo.core.io import atomic_write_json
 from sampo.data.actions import estimate_noop
-from sampo.data.meta import DatasetMeta, EpisodeRecord
 from sampo.data.importers.media import resize_frame
+from sampo.data.meta import DatasetMeta, EpisodeRecord
 from sampo.data.pusht import dataset_summary
 from sampo.data.splits import make_splits
 from sampo.data.store import (
@@ -41,7 +42,6 @@ from sampo.data.store import (
     write_episode,
     write_meta,
 )
-from sampo.core.io import atomic_write_json
 
 SPLITS = ("train", "val", "test")
 
@@ -166,9 +166,7 @@ def _clean_name(key: str) -> str:
     return key.replace("/", "__")
 
 
-def run_import(
-    importer: Importer, out: str | Path, progress: bool = True
-) -> dict[str, Any]:
+def run_import(importer: Importer, out: str | Path, progress: bool = True) -> dict[str, Any]:
     """Import every episode of ``importer`` into the store at ``out``; returns the summary.
 
     Rerunning the same command resumes an interrupted import (episodes already complete in the
@@ -187,7 +185,9 @@ def run_import(
         if old.complete:
             return dataset_summary(EpisodeStore.open(out))
     elif out.exists() and any(out.iterdir()):
-        raise ValueError(f"{out}: directory exists and is not an episode store; choose another --out")
+        raise ValueError(
+            f"{out}: directory exists and is not an episode store; choose another --out"
+        )
     src_info = importer.info()
     refs = list(itertools.islice(importer.refs(), opts.limit))
     if not refs:
@@ -269,7 +269,12 @@ def _base_meta(importer: Importer, s: SourceInfo, settings: dict[str, Any]) -> D
 
 
 def _write(
-    out: Path, index: int, ref: EpisodeRef, ep: SourceEpisode, meta: DatasetMeta, opts: ImportOptions
+    out: Path,
+    index: int,
+    ref: EpisodeRef,
+    ep: SourceEpisode,
+    meta: DatasetMeta,
+    opts: ImportOptions,
 ) -> EpisodeRecord:
     frames = np.asarray(ep.frames)
     if frames.ndim != 4 or frames.shape[-1] != 3 or frames.dtype != np.uint8:
@@ -365,16 +370,16 @@ def finalize_import(
         meta.action_low, meta.action_high = [float(x) for x in lo], [float(x) for x in hi]
         meta.action_mean = [float(x) for x in acts.mean(0)]
         meta.action_std = [float(x) for x in acts.std(0)]
-    meta.splits = source_splits(
-        [(r.index, ref.split) for r, ref in zip(records, refs)], opts
-    )
+    meta.splits = source_splits([(r.index, ref.split) for r, ref in zip(records, refs)], opts)
     meta.info["sources"] = [ref.key for ref in refs]
     meta.complete = True
     write_meta(out, meta)
     return meta
 
 
-def source_splits(labels: list[tuple[int, str | None]], opts: ImportOptions) -> dict[str, list[int]]:
+def source_splits(
+    labels: list[tuple[int, str | None]], opts: ImportOptions
+) -> dict[str, list[int]]:
     """sampo's splits from the source's: ``opts.test_split`` becomes "test", "train" and "val"
     stay, another source split keeps its name (prefixed ``source_`` when it would clash);
     episodes without a source split, and a missing val split, are drawn by a seeded permutation

@@ -31,9 +31,9 @@ from pathlib import Path
 
 import numpy as np
 
+from sampo.core.io import read_json
 from sampo.data.importers.base import EpisodeRef, Importer, SourceEpisode, SourceInfo
 from sampo.data.importers.media import decode_image, frames_at
-from sampo.core.io import read_json
 
 
 def column_array(table, name: str, where: str) -> np.ndarray:
@@ -43,7 +43,11 @@ def column_array(table, name: str, where: str) -> np.ndarray:
     if name not in table.column_names:
         raise ValueError(f"{where}: missing column {name!r}")
     col = table.column(name).combine_chunks()
-    if pa.types.is_list(col.type) or pa.types.is_fixed_size_list(col.type) or pa.types.is_large_list(col.type):
+    if (
+        pa.types.is_list(col.type)
+        or pa.types.is_fixed_size_list(col.type)
+        or pa.types.is_large_list(col.type)
+    ):
         n = len(col)
         if col.null_count:
             raise ValueError(f"{where}: column {name!r} has null rows")
@@ -107,10 +111,14 @@ class LeRobotImporter(Importer):
             names = f.get("names")
             if isinstance(names, dict):  # {"motors": [...]} in some datasets
                 names = next(iter(names.values()), None)
-            names = [str(n) for n in names] if isinstance(names, list) and len(names) == adim else []
+            names = (
+                [str(n) for n in names] if isinstance(names, list) and len(names) == adim else []
+            )
         self.state_keys = [
-            k for k, f in self.features.items()
-            if k.startswith("observation.") and f.get("dtype", "").startswith("float")
+            k
+            for k, f in self.features.items()
+            if k.startswith("observation.")
+            and f.get("dtype", "").startswith("float")
             and len(f.get("shape", [])) == 1
         ]
         return SourceInfo(
@@ -121,8 +129,11 @@ class LeRobotImporter(Importer):
             state_dims={k: int(self.features[k]["shape"][0]) for k in self.state_keys},
             cameras=cams,
             camera=self.camera,
-            info={"codebase_version": self.version, "robot_type": self.meta.get("robot_type"),
-                  "action_key": self.action_key},
+            info={
+                "codebase_version": self.version,
+                "robot_type": self.meta.get("robot_type"),
+                "action_key": self.action_key,
+            },
         )
 
     def _split_of(self) -> dict[int, str]:
@@ -145,8 +156,10 @@ class LeRobotImporter(Importer):
         for row in rows:
             ep = int(row["episode_index"])
             yield EpisodeRef(
-                key=f"episode_{ep:06d}", where=f"{self.src} (episode {ep})",
-                split=splits.get(ep), payload=row,
+                key=f"episode_{ep:06d}",
+                where=f"{self.src} (episode {ep})",
+                split=splits.get(ep),
+                payload=row,
             )
 
     def _episode_rows(self) -> list[dict]:
@@ -201,7 +214,9 @@ class LeRobotImporter(Importer):
         where = f"{path} (episode {ep})"
         n = table.num_rows
         if n != int(row.get("length", n)):
-            raise ValueError(f"{where}: {n} rows, the episodes metadata says length {row['length']}")
+            raise ValueError(
+                f"{where}: {n} rows, the episodes metadata says length {row['length']}"
+            )
         if n < 2:
             raise ValueError(f"{where}: {n} row(s)")
         ts = column_array(table, "timestamp", where).astype(np.float64).reshape(n)
@@ -211,15 +226,19 @@ class LeRobotImporter(Importer):
             actions = column_array(table, self.action_key, where).astype(np.float32).reshape(n, -1)
         states = {
             k: column_array(table, k, where).astype(np.float32).reshape(n, -1)
-            for k in self.state_keys if k in table.column_names
+            for k in self.state_keys
+            if k in table.column_names
         }
         rewards = None
         if "next.reward" in table.column_names:
             rewards = column_array(table, "next.reward", where).astype(np.float32).reshape(n)
         tasks = row.get("tasks") or []
         return SourceEpisode(
-            frames=frames, actions=actions, states=states,
-            instruction=str(tasks[0]) if tasks else None, rewards=rewards,
+            frames=frames,
+            actions=actions,
+            states=states,
+            instruction=str(tasks[0]) if tasks else None,
+            rewards=rewards,
         )
 
     def _frames(self, table, row: dict, ep: int, ts: np.ndarray, where: str) -> np.ndarray:
@@ -246,11 +265,13 @@ class LeRobotImporter(Importer):
                 if f"videos/{key}/{f}" not in row:
                     raise ValueError(f"{self.src}/meta/episodes: missing column 'videos/{key}/{f}'")
             video = self.src / self.meta["video_path"].format(
-                video_key=key, chunk_index=int(row[f"videos/{key}/chunk_index"]),
+                video_key=key,
+                chunk_index=int(row[f"videos/{key}/chunk_index"]),
                 file_index=int(row[f"videos/{key}/file_index"]),
             )
             offset = float(row[f"videos/{key}/from_timestamp"])
         if not video.exists():
             raise FileNotFoundError(f"{video}: video file not found (episode {ep})")
-        return frames_at(video, ts + offset, f"{video} (episode {ep})", self.opts.tolerance,
-                         self.opts.resize)
+        return frames_at(
+            video, ts + offset, f"{video} (episode {ep})", self.opts.tolerance, self.opts.resize
+        )

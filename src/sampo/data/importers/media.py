@@ -55,9 +55,9 @@ def read_image_file(path: Path) -> np.ndarray:
         raise ValueError(f"{path}: unreadable ({exc})") from None
 
 
-def iter_video(source: str | Path | bytes, where: str, start: float = 0.0) -> Iterator[
-    tuple[float, np.ndarray]
-]:
+def iter_video(
+    source: str | Path | bytes, where: str, start: float = 0.0
+) -> Iterator[tuple[float, np.ndarray]]:
     """(time in seconds, (H, W, 3) uint8 RGB) of every frame of the first video stream, from
     ``start`` on (seeking to the keyframe before it). Errors name ``where``."""
     import av

@@ -21,7 +21,6 @@
 
 from __future__ import annotations
 
-import json
 import os
 import re
 import tempfile
@@ -33,19 +32,49 @@ import numpy as np
 from tqdm import tqdm
 
 from sampo.core.io import atomic_write_json, read_json
-from sampo.data.importers.base import EpisodeRef, Importer, SourceEpisode, SourceInfo, import_settings
+from sampo.data.importers.base import (
+    EpisodeRef,
+    Importer,
+    SourceEpisode,
+    SourceInfo,
+    import_settings,
+)
 from sampo.data.importers.media import iter_video
 
 STATE_NAMES = [
-    "HIP_YAW", "HIP_ROLL", "HIP_PITCH", "KNEE_PITCH", "ANKLE_ROLL", "ANKLE_PITCH",
-    "LEFT_SHOULDER_PITCH", "LEFT_SHOULDER_ROLL", "LEFT_SHOULDER_YAW", "LEFT_ELBOW_PITCH",
-    "LEFT_ELBOW_YAW", "LEFT_WRIST_PITCH", "LEFT_WRIST_ROLL", "RIGHT_SHOULDER_PITCH",
-    "RIGHT_SHOULDER_ROLL", "RIGHT_SHOULDER_YAW", "RIGHT_ELBOW_PITCH", "RIGHT_ELBOW_YAW",
-    "RIGHT_WRIST_PITCH", "RIGHT_WRIST_ROLL", "NECK_PITCH", "L_HAND_CLOSURE", "R_HAND_CLOSURE",
-    "LINEAR_VELOCITY", "ANGULAR_VELOCITY",
+    "HIP_YAW",
+    "HIP_ROLL",
+    "HIP_PITCH",
+    "KNEE_PITCH",
+    "ANKLE_ROLL",
+    "ANKLE_PITCH",
+    "LEFT_SHOULDER_PITCH",
+    "LEFT_SHOULDER_ROLL",
+    "LEFT_SHOULDER_YAW",
+    "LEFT_ELBOW_PITCH",
+    "LEFT_ELBOW_YAW",
+    "LEFT_WRIST_PITCH",
+    "LEFT_WRIST_ROLL",
+    "RIGHT_SHOULDER_PITCH",
+    "RIGHT_SHOULDER_ROLL",
+    "RIGHT_SHOULDER_YAW",
+    "RIGHT_ELBOW_PITCH",
+    "RIGHT_ELBOW_YAW",
+    "RIGHT_WRIST_PITCH",
+    "RIGHT_WRIST_ROLL",
+    "NECK_PITCH",
+    "L_HAND_CLOSURE",
+    "R_HAND_CLOSURE",
+    "LINEAR_VELOCITY",
+    "ANGULAR_VELOCITY",
 ]
-V11_ACTIONS = {"joint_pos": 21, "driving_command": 2, "neck_desired": 1, "l_hand_closure": 1,
-               "r_hand_closure": 1}
+V11_ACTIONS = {
+    "joint_pos": 21,
+    "driving_command": 2,
+    "neck_desired": 1,
+    "l_hand_closure": 1,
+    "r_hand_closure": 1,
+}
 _SHARD = re.compile(r"^segment_idx_(\d+)\.bin$")
 
 
@@ -84,8 +113,9 @@ class OneXImporter(Importer):
 
     def __init__(self, src, opts):
         super().__init__(src, opts)
-        shards = sorted(int(m[1]) for p in self.src.glob("segment_idx_*.bin")
-                        if (m := _SHARD.match(p.name)))
+        shards = sorted(
+            int(m[1]) for p in self.src.glob("segment_idx_*.bin") if (m := _SHARD.match(p.name))
+        )
         self.shards = shards
         if shards and (self.src / f"video_{shards[0]}.mp4").exists():
             self.variant = "raw-v2.0"
@@ -120,8 +150,11 @@ class OneXImporter(Importer):
             action_dim=25,
             action_names=[f"next_{n}" for n in STATE_NAMES],
             state_dims={"state": 25},
-            info={"variant": self.variant, "action": "a_t = s_{t+1} (next state)",
-                  "shards": len(self.shards)},
+            info={
+                "variant": self.variant,
+                "action": "a_t = s_{t+1} (next state)",
+                "shards": len(self.shards),
+            },
         )
 
     def refs(self) -> Iterator[EpisodeRef]:
@@ -162,7 +195,9 @@ class OneXImporter(Importer):
         if not np.isfinite(s).all():
             raise ValueError(f"{self.src / f'states_{k}.bin'}: frames {a}:{b} hold NaN or inf")
         return SourceEpisode(
-            frames=self._frames(k, a, b), actions=s[1:], states={"state": s},
+            frames=self._frames(k, a, b),
+            actions=s[1:],
+            states={"state": s},
             extras={"segment_id": np.array([sid], np.int64)},
         )
 
@@ -219,23 +254,39 @@ class OneXImporter(Importer):
             labels = list(STATE_NAMES)
             tokenizer = "NVIDIA Cosmos-Tokenizer-DV8x8x8 (17-frame windows, in video_K.bin)"
         header = {
-            "format": "sampo-1x-tokens", "variant": self.variant, "import": settings,
-            "hz": float(self.meta.get("hz", 30)), "tokenizer": tokenizer,
+            "format": "sampo-1x-tokens",
+            "variant": self.variant,
+            "import": settings,
+            "hz": float(self.meta.get("hz", 30)),
+            "tokenizer": tokenizer,
             "note": "no pixels: decoding the tokens to frames needs 1X's tokenizer, which sampo "
-                    "does not ship; import the raw-video release for an episode store",
-            "fields": labels, "segments": [], "complete": False,
+            "does not ship; import the raw-video release for an episode store",
+            "fields": labels,
+            "segments": [],
+            "complete": False,
         }
         atomic_write_json(head, header)
         seg_dir = out / "segments"
         seg_dir.mkdir(parents=True, exist_ok=True)
-        jobs = [(k, sid, a, b, arr, tok) for k, seg, arr, tok in shards
-                for sid, a, b in _runs(seg, self.opts.max_length)][: self.opts.limit]
+        jobs = [
+            (k, sid, a, b, arr, tok)
+            for k, seg, arr, tok in shards
+            for sid, a, b in _runs(seg, self.opts.max_length)
+        ][: self.opts.limit]
         for i, (k, sid, a, b, arr, tok) in enumerate(
             tqdm(jobs, desc="import 1x tokens", unit="seg", disable=not progress)
         ):
             path = seg_dir / f"{i:06d}.npz"
-            header["segments"].append({"index": i, "shard": k, "segment_id": sid, "start": a,
-                                       "length": b - a, "file": f"segments/{path.name}"})
+            header["segments"].append(
+                {
+                    "index": i,
+                    "shard": k,
+                    "segment_id": sid,
+                    "start": a,
+                    "length": b - a,
+                    "file": f"segments/{path.name}",
+                }
+            )
             if path.exists():
                 continue
             arrays = {("actions" if tok is not None else "state"): np.asarray(arr[a:b])}

@@ -28,10 +28,10 @@ from pathlib import Path
 
 import numpy as np
 
+from sampo.core.io import read_json
 from sampo.data.importers.base import EpisodeRef, Importer, SourceEpisode, SourceInfo
 from sampo.data.importers.media import decode_image
 from sampo.data.importers.tfrecord import ExampleReader, read_record, record_offsets
-from sampo.core.io import read_json
 
 _SHARD = re.compile(r"^(?P<name>.+)-(?P<split>[^-]+)\.tfrecord-(?P<i>\d{5})-of-(?P<n>\d{5})$")
 
@@ -57,12 +57,26 @@ def flatten_features(node: dict, prefix: str = "", where: str = "features.json")
         return flatten_features(node["sequence"]["feature"], prefix, where)
     if "image" in node:
         spec = node["image"]
-        return [Leaf(key, "image", spec.get("dtype", "uint8"), _dims(spec, where, key),
-                     spec.get("encodingFormat", "png"))]
+        return [
+            Leaf(
+                key,
+                "image",
+                spec.get("dtype", "uint8"),
+                _dims(spec, where, key),
+                spec.get("encodingFormat", "png"),
+            )
+        ]
     if "tensor" in node:
         spec = node["tensor"]
-        return [Leaf(key, "tensor", spec.get("dtype", "float32"), _dims(spec, where, key),
-                     spec.get("encoding", "none"))]
+        return [
+            Leaf(
+                key,
+                "tensor",
+                spec.get("dtype", "float32"),
+                _dims(spec, where, key),
+                spec.get("encoding", "none"),
+            )
+        ]
     if "text" in node:
         return [Leaf(key, "text", "string", ())]
     if "classLabel" in node:
@@ -110,7 +124,8 @@ class RldsImporter(Importer):
         self.state_leaves = [
             self._leaves[k]
             for k in obs
-            if self._leaves[k].kind == "tensor" and self._leaves[k].dtype not in ("string",)
+            if self._leaves[k].kind == "tensor"
+            and self._leaves[k].dtype not in ("string",)
             and len(self._leaves[k].shape) <= 1
         ]
 
@@ -133,7 +148,7 @@ class RldsImporter(Importer):
         adim = sum(int(np.prod(lf.shape)) for lf in self.action_leaves)
         names = []
         for lf in self.action_leaves:
-            base = lf.key[len("steps/"):]
+            base = lf.key[len("steps/") :]
             n = int(np.prod(lf.shape))
             names += [base] if n == 1 else [f"{base}[{k}]" for k in range(n)]
         return SourceInfo(
@@ -141,7 +156,9 @@ class RldsImporter(Importer):
             fps=10.0,
             action_dim=adim,
             action_names=names,
-            state_dims={lf.key.split("/", 2)[2]: int(np.prod(lf.shape)) for lf in self.state_leaves},
+            state_dims={
+                lf.key.split("/", 2)[2]: int(np.prod(lf.shape)) for lf in self.state_leaves
+            },
             cameras=self.cameras,
             camera=self.camera,
             info={
@@ -185,7 +202,9 @@ class RldsImporter(Importer):
         if lf.kind == "text" or lf.dtype == "string":
             return ex.bytes_list(lf.key, count=T)
         if lf.encoding not in ("none", ""):
-            raise ValueError(f"{ex.where}: feature {lf.key!r}: encoding {lf.encoding!r} unsupported")
+            raise ValueError(
+                f"{ex.where}: feature {lf.key!r}: encoding {lf.encoding!r} unsupported"
+            )
         shape = (-1 if T is None else T, *lf.shape)
         if lf.dtype.startswith(("float", "bfloat")):
             return ex.floats(lf.key, shape)
@@ -200,7 +219,10 @@ class RldsImporter(Importer):
         if T < 2:
             raise ValueError(f"{ex.where}: feature {cam_key!r} holds {T} step(s)")
         frames = np.stack(
-            [self.resize(decode_image(b, f"{ex.where}: {cam_key}[{t}]")) for t, b in enumerate(images)]
+            [
+                self.resize(decode_image(b, f"{ex.where}: {cam_key}[{t}]"))
+                for t, b in enumerate(images)
+            ]
         )
         shape = self._leaves[cam_key].shape
         if shape and tuple(frames.shape[1:3]) != tuple(shape[:2]) and not self.opts.resize:
@@ -210,8 +232,10 @@ class RldsImporter(Importer):
             )
         actions = None
         if self.action_leaves:
-            parts = [np.asarray(self._values(ex, lf, T), np.float32).reshape(T, -1)
-                     for lf in self.action_leaves]
+            parts = [
+                np.asarray(self._values(ex, lf, T), np.float32).reshape(T, -1)
+                for lf in self.action_leaves
+            ]
             actions = np.concatenate(parts, axis=1)
         states = {
             lf.key.split("/", 2)[2]: np.asarray(self._values(ex, lf, T), np.float32).reshape(T, -1)
@@ -234,6 +258,10 @@ class RldsImporter(Importer):
         if "is_first" in extras and not extras["is_first"][0]:
             raise ValueError(f"{ex.where}: feature 'steps/is_first' is false on the first step")
         return SourceEpisode(
-            frames=frames, actions=actions, states=states, instruction=instruction,
-            rewards=rewards, extras=extras,
+            frames=frames,
+            actions=actions,
+            states=states,
+            instruction=instruction,
+            rewards=rewards,
+            extras=extras,
         )

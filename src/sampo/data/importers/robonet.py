@@ -58,8 +58,7 @@ def _numeric(f, key: str, path: Path):
     ds = _dataset(f, key, path)
     if ds.dtype.kind not in "fiu" or ds.ndim != 2:
         raise ValueError(
-            f"{path}: field {key!r} is {ds.dtype} with shape {ds.shape}, expected a 2-d "
-            "float array"
+            f"{path}: field {key!r} is {ds.dtype} with shape {ds.shape}, expected a 2-d float array"
         )
     return ds
 
@@ -134,7 +133,9 @@ class RoboNetImporter(Importer):
         test = self._test_names()
         for path in self._files():
             yield EpisodeRef(
-                key=path.name, where=str(path), split="test" if path.name in test else None,
+                key=path.name,
+                where=str(path),
+                split="test" if path.name in test else None,
                 payload=path,
             )
 
@@ -147,7 +148,9 @@ class RoboNetImporter(Importer):
         if enc == "mp4":
             ds = _dataset(f, f"{group}/frames", path)
             fmt = _text(ds.attrs.get("image_format", "RGB"))
-            frames = decode_video(np.asarray(ds[()], dtype=np.uint8).tobytes(), f"{path}: {group}/frames")
+            frames = decode_video(
+                np.asarray(ds[()], dtype=np.uint8).tobytes(), f"{path}: {group}/frames"
+            )
             return [fr[..., ::-1] if fmt == "BGR" else fr for fr in frames]
         if enc == "jpg":
             names = sorted(
@@ -159,7 +162,9 @@ class RoboNetImporter(Importer):
                     raise ValueError(f"{path}: missing field '{group}/frame{t}'")
                 ds = f[f"{group}/{k}"]
                 fmt = _text(ds.attrs.get("image_format", "BGR"))
-                img = decode_image(np.asarray(ds[()], dtype=np.uint8).tobytes(), f"{path}: {group}/{k}")
+                img = decode_image(
+                    np.asarray(ds[()], dtype=np.uint8).tobytes(), f"{path}: {group}/{k}"
+                )
                 # OpenCV wrote the array as if BGR: the JPEG's RGB is the array reversed
                 out.append(img if fmt == "BGR" else img[..., ::-1])
             return out
@@ -178,7 +183,9 @@ class RoboNetImporter(Importer):
             raise ValueError(f"{path}: only {T} usable frame(s)")
         adim = actions.shape[1]
         if adim < self._adim:
-            actions = np.concatenate([actions, np.zeros((len(actions), self._adim - adim), np.float32)], 1)
+            actions = np.concatenate(
+                [actions, np.zeros((len(actions), self._adim - adim), np.float32)], 1
+            )
         actions = actions[: T - 1, : self._adim]
         states = {"state": state[:T]} if state.shape[1] == self._sdim else {}
         return SourceEpisode(

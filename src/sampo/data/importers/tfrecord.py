@@ -12,7 +12,8 @@ read here (BAIR, TFDS/RLDS shards) is a serialized ``tf.train.Example``::
 
     Example   { Features features = 1; }
     Features  { map<string, Feature> feature = 1; }
-    Feature   { oneof { BytesList bytes_list = 1; FloatList float_list = 2; Int64List int64_list = 3; } }
+    Feature   { oneof { BytesList bytes_list = 1; FloatList float_list = 2;
+                        Int64List int64_list = 3; } }
     BytesList { repeated bytes value = 1; }  FloatList { repeated float value = 1 [packed]; }
     Int64List { repeated int64 value = 1 [packed]; }
 
@@ -162,9 +163,7 @@ class Feature:
     def float_list(self) -> np.ndarray:
         parts = []
         for f, w, v in _fields(self.raw):
-            if f == 1 and w == 2:  # packed
-                parts.append(np.frombuffer(v, dtype="<f4"))
-            elif f == 1 and w == 5:
+            if f == 1 and w == 2 or f == 1 and w == 5:  # packed
                 parts.append(np.frombuffer(v, dtype="<f4"))
         return np.concatenate(parts) if parts else np.zeros(0, np.float32)
 
@@ -231,7 +230,9 @@ class ExampleReader:
         if feat is None:
             raise ValueError(f"{self.where}: missing feature {key!r}")
         if feat.kind not in (kind, "empty"):
-            raise ValueError(f"{self.where}: feature {key!r} is a {feat.kind} list, expected {kind}")
+            raise ValueError(
+                f"{self.where}: feature {key!r} is a {feat.kind} list, expected {kind}"
+            )
         return feat
 
     def has(self, key: str) -> bool:
@@ -240,7 +241,9 @@ class ExampleReader:
     def bytes_list(self, key: str, count: int | None = None) -> list[bytes]:
         values = self._get(key, "bytes").bytes_list
         if count is not None and len(values) != count:
-            raise ValueError(f"{self.where}: feature {key!r} has {len(values)} values, expected {count}")
+            raise ValueError(
+                f"{self.where}: feature {key!r} has {len(values)} values, expected {count}"
+            )
         return values
 
     def floats(self, key: str, shape: tuple[int, ...]) -> np.ndarray:

@@ -107,7 +107,9 @@ class VideoFolderImporter(Importer):
             for a, b in pieces:
                 key = str(rel) if b is None else f"{rel}[{a}:{b}]"
                 yield EpisodeRef(
-                    key=key, where=str(path), split=_split_of(rel),
+                    key=key,
+                    where=str(path),
+                    split=_split_of(rel),
                     payload=(path, None if files is None else files[a:b]),
                 )
 
