@@ -10,6 +10,7 @@ import pytest
 from PIL import Image
 
 from sampo.data.importers import ImportOptions, import_dataset
+from sampo.data.importers.media import resize_frame
 from sampo.data.store import EpisodeStore
 
 
@@ -41,8 +42,8 @@ def mp4_bytes(frames, fps=10):
     return buf.getvalue()
 
 
-def write_robonet(path, encoding, adim, robot, rng, T=12, n_cams=2):
-    cams = [smooth_frames(rng, T) for _ in range(n_cams)]
+def write_robonet(path, encoding, adim, robot, rng, T=12, n_cams=2, h=48, w=64):
+    cams = [smooth_frames(rng, T, h, w) for _ in range(n_cams)]
     state = rng.normal(size=(T, 5)).astype(np.float32)
     actions = rng.normal(size=(T - 1, adim)).astype(np.float32)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -104,11 +105,14 @@ def test_robonet_import_both_encodings_pads_actions(tmp_path):
 
 def test_robonet_resize_and_truncate(tmp_path):
     rng = np.random.default_rng(1)
-    write_robonet(tmp_path / "x.hdf5", "jpg", 5, "r", rng)
-    opts = ImportOptions(resize=32, action_dim=4)
+    cams, _, _ = write_robonet(tmp_path / "x.hdf5", "jpg", 5, "r", rng)
+    opts = ImportOptions(resize=16, action_dim=4)
     import_dataset("robonet", tmp_path / "x.hdf5", tmp_path / "out", opts, progress=False)
     store = EpisodeStore.open(tmp_path / "out")
-    assert store.meta.image_shape == (32, 32, 3) and store.meta.action_dim == 4
+    assert store.meta.image_shape == (16, 16, 3) and store.meta.action_dim == 4
+    # JPEG decoded at reduced scale (draft mode), then resized: close to a full-size resize
+    full = np.stack([resize_frame(f, 16) for f in cams[0]]).astype(float)
+    assert np.abs(store.episode(0).frames.astype(float) - full).mean() < 6
 
 
 def test_robonet_bad_input(tmp_path):

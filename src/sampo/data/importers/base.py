@@ -148,6 +148,11 @@ class Importer:
     def resize(self, frame: np.ndarray) -> np.ndarray:
         return resize_frame(frame, self.opts.resize)
 
+    @property
+    def min_side(self) -> int | None:
+        """The short side a decoded image needs (``--resize``; None: full size)."""
+        return self.opts.resize
+
     def pick_camera(
         self, cameras: list[str], default: str, where: str, requested: str | None = None
     ) -> str:

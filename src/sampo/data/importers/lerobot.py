@@ -252,7 +252,7 @@ class LeRobotImporter(Importer):
                 data = cell.get("bytes") if isinstance(cell, dict) else None
                 if not data:
                     raise ValueError(f"{where}: column {key!r} row {t} holds no image bytes")
-                out.append(self.resize(decode_image(data, f"{where}: {key}[{t}]")))
+                out.append(self.resize(decode_image(data, f"{where}: {key}[{t}]", self.min_side)))
             return np.stack(out)
         if self.version.startswith("v2"):
             chunk = ep // int(self.meta.get("chunks_size", 1000))

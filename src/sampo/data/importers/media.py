@@ -1,7 +1,8 @@
 """Decoding and resizing of the frames an importer reads: JPEG/PNG with Pillow, video with PyAV.
 
 ``--resize N`` centre-crops each frame to a square (the largest one, centred) and then resizes it
-to N x N with Pillow's antialiased bicubic filter; frames already N x N are kept untouched.
+to N x N with Pillow's antialiased bicubic filter (a box pre-reduction first when shrinking by
+more than 3x, ``reducing_gap=3``); frames already N x N are kept untouched.
 """
 
 from __future__ import annotations
@@ -31,26 +32,36 @@ def resize_frame(frame: np.ndarray, size: int | None) -> np.ndarray:
     if sq.shape[0] == size:
         return np.ascontiguousarray(sq)
     img = Image.fromarray(np.ascontiguousarray(sq))
-    return np.asarray(img.resize((size, size), Image.Resampling.BICUBIC))
+    return np.asarray(img.resize((size, size), Image.Resampling.BICUBIC, reducing_gap=3.0))
 
 
 def resize_frames(frames: list[np.ndarray] | np.ndarray, size: int | None) -> np.ndarray:
     return np.stack([resize_frame(f, size) for f in frames]).astype(np.uint8, copy=False)
 
 
-def decode_image(data: bytes, where: str) -> np.ndarray:
-    """JPEG/PNG bytes -> (H, W, 3) uint8 RGB; the error names ``where`` (file and field)."""
+def decode_image(data: bytes, where: str, min_side: int | None = None) -> np.ndarray:
+    """JPEG/PNG bytes -> (H, W, 3) uint8 RGB; the error names ``where`` (file and field).
+
+    ``min_side``: the frame is only needed with its short side at least this long (the
+    ``--resize`` size), so a JPEG may be decoded at 1/2, 1/4 or 1/8 scale in the DCT domain
+    (Pillow's draft mode, which keeps the short side >= ``min_side``), several times faster
+    than a full decode; the antialiased resize then takes it to the final size."""
     try:
         with Image.open(io.BytesIO(data)) as img:
+            if min_side and img.format == "JPEG":
+                w, h = img.size
+                k = min_side / min(w, h)
+                if k < 1:
+                    img.draft("RGB", (int(np.ceil(w * k)), int(np.ceil(h * k))))
             img.load()
             return np.asarray(img.convert("RGB"))
     except (UnidentifiedImageError, OSError, ValueError) as exc:
         raise ValueError(f"{where}: not a decodable image ({exc})") from None
 
 
-def read_image_file(path: Path) -> np.ndarray:
+def read_image_file(path: Path, min_side: int | None = None) -> np.ndarray:
     try:
-        return decode_image(path.read_bytes(), str(path))
+        return decode_image(path.read_bytes(), str(path), min_side)
     except OSError as exc:
         raise ValueError(f"{path}: unreadable ({exc})") from None
 

@@ -220,7 +220,7 @@ class RldsImporter(Importer):
             raise ValueError(f"{ex.where}: feature {cam_key!r} holds {T} step(s)")
         frames = np.stack(
             [
-                self.resize(decode_image(b, f"{ex.where}: {cam_key}[{t}]"))
+                self.resize(decode_image(b, f"{ex.where}: {cam_key}[{t}]", self.min_side))
                 for t, b in enumerate(images)
             ]
         )

@@ -163,7 +163,9 @@ class RoboNetImporter(Importer):
                 ds = f[f"{group}/{k}"]
                 fmt = _text(ds.attrs.get("image_format", "BGR"))
                 img = decode_image(
-                    np.asarray(ds[()], dtype=np.uint8).tobytes(), f"{path}: {group}/{k}"
+                    np.asarray(ds[()], dtype=np.uint8).tobytes(),
+                    f"{path}: {group}/{k}",
+                    self.min_side,
                 )
                 # OpenCV wrote the array as if BGR: the JPEG's RGB is the array reversed
                 out.append(img if fmt == "BGR" else img[..., ::-1])

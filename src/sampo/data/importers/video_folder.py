@@ -120,7 +120,7 @@ class VideoFolderImporter(Importer):
             if self.opts.max_length:
                 frames = frames[: self.opts.max_length]
         else:
-            frames = [self.resize(read_image_file(f)) for f in files]
+            frames = [self.resize(read_image_file(f, self.min_side)) for f in files]
             shapes = {f.shape for f in frames}
             if len(shapes) > 1:
                 raise ValueError(f"{ref.where}: frames of different sizes {sorted(shapes)}")
