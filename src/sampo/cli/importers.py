@@ -54,6 +54,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="source split that becomes the test split (default: test)",
     )
     p.add_argument("--test-list", metavar="FILE", help="file naming the test episodes (RoboNet)")
+    p.add_argument(
+        "--split",
+        choices=["train", "val", "test"],
+        help="put every episode in this split (e.g. test for a held-out release)",
+    )
     p.add_argument("--action-key", metavar="KEY", help="action field (RLDS, LeRobot)")
     p.add_argument(
         "--action-dim",
@@ -108,6 +113,7 @@ def cmd_import(args: argparse.Namespace) -> int:
         fps=args.fps,
         test_split=args.test_split,
         test_list=args.test_list,
+        split=args.split,
         action_key=args.action_key,
         action_dim=args.action_dim,
         max_length=args.max_length,

@@ -115,16 +115,16 @@ def test_1x_raw_video(tmp_path):
             k += 1
 
 
-def test_1x_max_length_and_bad_input(tmp_path):
+def test_1x_max_length_split_and_bad_input(tmp_path):
     root = tmp_path / "d"
     write_1x_raw(root, np.random.default_rng(3), shards=1)
-    import_dataset("1x", root, tmp_path / "out", ImportOptions(max_length=3), progress=False)
-    assert [len(e) for e in map(EpisodeStore.open(tmp_path / "out").episode, range(4))] == [
-        3,
-        3,
-        3,
-        2,
-    ]
+    opts = ImportOptions(max_length=3, split="test")  # the held-out val_v2.0 release as test
+    import_dataset("1x", root, tmp_path / "out", opts, progress=False)
+    store = EpisodeStore.open(tmp_path / "out")
+    assert [len(store.episode(i)) for i in range(4)] == [3, 3, 3, 2]
+    assert store.episode_ids("test") == [0, 1, 2, 3]
+    with pytest.raises(ValueError, match="has one view; drop --camera"):
+        import_dataset("1x", root, tmp_path / "o1", ImportOptions(camera="left"), progress=False)
     (root / "metadata_0.json").write_text(json.dumps({"shard_num_frames": 13}))
     with pytest.raises(
         ValueError,

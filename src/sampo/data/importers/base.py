@@ -57,6 +57,7 @@ class ImportOptions:
     noop: list[float] | None = None  # explicit a_∅ in stored action units
     fps: float | None = None  # override the frame rate (for sources that do not record it)
     test_split: str = "test"  # the source split that becomes sampo's "test" split
+    split: str | None = None  # put every episode in this split (a held-out release: "test")
     test_list: str | None = None  # file naming the test episodes, one per line (RoboNet)
     action_key: str | None = None  # which action field (RLDS, LeRobot)
     action_dim: int | None = None  # pad with zeros / truncate actions to this dimension (RoboNet)
@@ -79,6 +80,8 @@ class ImportOptions:
             raise ValueError(f"--fps must be positive, got {self.fps}")
         if self.action_dim is not None and self.action_dim < 1:
             raise ValueError(f"--action-dim must be >= 1, got {self.action_dim}")
+        if self.split is not None and self.split not in ("train", "val", "test"):
+            raise ValueError(f"--split must be train, val or test, got {self.split!r}")
 
 
 @dataclass
@@ -194,9 +197,14 @@ def run_import(importer: Importer, out: str | Path, progress: bool = True) -> di
             f"{out}: directory exists and is not an episode store; choose another --out"
         )
     src_info = importer.info()
+    if opts.camera and not src_info.cameras:
+        raise ValueError(f"{importer.src}: format {importer.name!r} has one view; drop --camera")
     refs = list(itertools.islice(importer.refs(), opts.limit))
     if not refs:
         raise ValueError(f"{importer.src}: no episodes found for format {importer.name!r}")
+    if opts.split:
+        for ref in refs:
+            ref.split = opts.split if opts.split != "test" else opts.test_split
     meta = _base_meta(importer, src_info, settings)
     if (out / "meta.json").exists():
         meta.image_shape = read_meta(out).image_shape
@@ -308,6 +316,8 @@ def _write(
         raw = raw[: T - 1]
         actions = raw
         if opts.relative_to:
+            if opts.relative_to not in ep.states:
+                raise ValueError(f"{ref.where}: no field {opts.relative_to!r} (--relative-to)")
             state = np.asarray(ep.states[opts.relative_to], dtype=np.float32)
             actions = raw - state[: T - 1]
             arrays["actions_raw"] = raw
