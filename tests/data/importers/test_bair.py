@@ -145,3 +145,28 @@ def test_bair_bad_input(tmp_path):
     write_tfrecord(bad, [example(feats)])
     with pytest.raises(ValueError, match=r"feature '0/action' is a int64 list, expected float"):
         import_dataset("bair", bad, tmp_path / "o6", progress=False)
+
+
+def test_bair_interrupted_import_resumes_without_decoding_again(tmp_path, monkeypatch):
+    from sampo.data.importers.bair import BairImporter
+
+    write_bair(tmp_path)
+    src, out = tmp_path / "softmotion30_44k", tmp_path / "out"
+    loads, real = [], BairImporter.load
+
+    def flaky(self, ref):
+        if len(loads) == 2:
+            raise KeyboardInterrupt
+        loads.append(ref.key)
+        return real(self, ref)
+
+    monkeypatch.setattr(BairImporter, "load", flaky)
+    with pytest.raises(KeyboardInterrupt):
+        import_dataset("bair", src, out, progress=False)
+    assert not EpisodeStore.open(out, allow_incomplete=True).meta.complete
+    monkeypatch.setattr(
+        BairImporter, "load", lambda self, ref: loads.append(ref.key) or real(self, ref)
+    )
+    import_dataset("bair", src, out, progress=False)
+    assert len(loads) == 5 and len(set(loads)) == 5  # the 2 written episodes were not decoded again
+    assert len(EpisodeStore.open(out, verify=True)) == 5
