@@ -67,10 +67,14 @@ def read_image_file(path: Path, min_side: int | None = None) -> np.ndarray:
 
 
 def iter_video(
-    source: str | Path | bytes, where: str, start: float = 0.0
+    source: str | Path | bytes, where: str, start: float = 0.0, min_side: int | None = None
 ) -> Iterator[tuple[float, np.ndarray]]:
     """(time in seconds, (H, W, 3) uint8 RGB) of every frame of the first video stream, from
-    ``start`` on (seeking to the keyframe before it). Errors name ``where``."""
+    ``start`` on (seeking to the keyframe before it). Errors name ``where``.
+
+    ``min_side``: frames are only needed with their short side this long (the ``--resize``
+    size), so larger ones are scaled down, aspect kept, by FFmpeg's area filter in the same pass
+    as the conversion to RGB (much cheaper than converting at full size)."""
     import av
 
     src = io.BytesIO(source) if isinstance(source, bytes) else str(source)
@@ -89,6 +93,11 @@ def iter_video(
         try:
             for frame in container.decode(stream):
                 t = float(frame.pts * tb) if frame.pts is not None else float(frame.time or 0.0)
+                w, h = frame.width, frame.height
+                if min_side and min(w, h) > min_side:
+                    k = min_side / min(w, h)
+                    w, h = max(min_side, round(w * k)), max(min_side, round(h * k))
+                    frame = frame.reformat(width=w, height=h, format="rgb24", interpolation="AREA")
                 yield t, frame.to_ndarray(format="rgb24")
         except av.error.FFmpegError as exc:
             raise ValueError(f"{where}: corrupt or truncated video ({exc})") from None
@@ -96,8 +105,10 @@ def iter_video(
         container.close()
 
 
-def decode_video(source: str | Path | bytes, where: str) -> list[np.ndarray]:
-    return [f for _, f in iter_video(source, where)]
+def decode_video(
+    source: str | Path | bytes, where: str, min_side: int | None = None
+) -> list[np.ndarray]:
+    return [f for _, f in iter_video(source, where, min_side=min_side)]
 
 
 def frames_at(
@@ -113,7 +124,8 @@ def frames_at(
     times = np.asarray(times, dtype=np.float64)
     out: list[np.ndarray] = []
     k = 0
-    for t, img in iter_video(source, where, start=max(0.0, float(times[0]) - tolerance)):
+    start = max(0.0, float(times[0]) - tolerance)
+    for t, img in iter_video(source, where, start=start, min_side=size):
         while k < len(times) and t >= times[k] - tolerance:
             if t > times[k] + tolerance:
                 _missing(where, times, k, tolerance)

@@ -173,7 +173,11 @@ class OneXImporter(Importer):
         if d is None or d["shard"] != k or d["next"] > a:
             if d is not None:
                 d["it"].close()
-            d = self._decoder = {"shard": k, "it": iter_video(path, str(path)), "next": 0}
+            d = self._decoder = {
+                "shard": k,
+                "it": iter_video(path, str(path), min_side=self.min_side),
+                "next": 0,
+            }
         out = []
         while d["next"] < b:
             try:

@@ -149,7 +149,9 @@ class RoboNetImporter(Importer):
             ds = _dataset(f, f"{group}/frames", path)
             fmt = _text(ds.attrs.get("image_format", "RGB"))
             frames = decode_video(
-                np.asarray(ds[()], dtype=np.uint8).tobytes(), f"{path}: {group}/frames"
+                np.asarray(ds[()], dtype=np.uint8).tobytes(),
+                f"{path}: {group}/frames",
+                self.min_side,
             )
             return [fr[..., ::-1] if fmt == "BGR" else fr for fr in frames]
         if enc == "jpg":

@@ -116,7 +116,9 @@ class VideoFolderImporter(Importer):
     def load(self, ref: EpisodeRef) -> SourceEpisode:
         path, files = ref.payload
         if files is None:
-            frames = [self.resize(f) for _, f in iter_video(path, str(path))]
+            frames = [
+                self.resize(f) for _, f in iter_video(path, str(path), min_side=self.min_side)
+            ]
             if self.opts.max_length:
                 frames = frames[: self.opts.max_length]
         else:
