@@ -2,7 +2,10 @@
 
 ``--resize N`` centre-crops each frame to a square (the largest one, centred) and then resizes it
 to N x N with Pillow's antialiased bicubic filter (a box pre-reduction first when shrinking by
-more than 3x, ``reducing_gap=3``); frames already N x N are kept untouched.
+more than 3x, ``reducing_gap=3``); frames already N x N are kept untouched. Before that, frames
+much larger than needed are shrunk where it is cheapest: a JPEG is decoded at 1/2, 1/4 or 1/8
+scale (Pillow's draft mode), a video frame is scaled by FFmpeg's area filter while it is
+converted to RGB; both keep the short side >= N.
 """
 
 from __future__ import annotations
