@@ -27,7 +27,6 @@ import os
 import shutil
 import tempfile
 from dataclasses import dataclass
-from fractions import Fraction
 from pathlib import Path
 from typing import Any
 
@@ -36,6 +35,7 @@ from tqdm import tqdm
 
 from sampo.core.io import atomic_write_json
 from sampo.data.store import EpisodeStore
+from sampo.data.video_writer import VideoWriter
 
 VIDEO_KEY = "observation.image"
 DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
@@ -53,43 +53,6 @@ class ExportOptions:
     data_file_mb: float = 100.0
     video_file_mb: float = 200.0
     robot_type: str | None = None
-
-
-class _VideoFile:
-    def __init__(self, path: Path, fps: int, h: int, w: int, opts: ExportOptions):
-        import av
-
-        os.environ.setdefault("SVT_LOG", "1")  # SVT-AV1 prints its banner otherwise
-        path.parent.mkdir(parents=True, exist_ok=True)
-        self.path, self.frames, self.bytes = path, 0, 0
-        self.container = av.open(str(path), "w", format="mp4")
-        try:
-            self.stream = self.container.add_stream(
-                opts.vcodec, rate=fps, options={"crf": str(opts.crf), "g": str(opts.gop)}
-            )
-        except (ValueError, av.error.FFmpegError) as exc:
-            self.container.close()
-            raise ValueError(f"--vcodec {opts.vcodec!r}: encoder not available ({exc})") from None
-        self.stream.width, self.stream.height, self.stream.pix_fmt = w, h, "yuv420p"
-        self.time_base = Fraction(1, fps)
-        self.stream.time_base = self.time_base
-
-    def add(self, frames: np.ndarray) -> None:
-        import av
-
-        for f in frames:
-            vf = av.VideoFrame.from_ndarray(np.ascontiguousarray(f), format="rgb24")
-            vf.pts = self.frames
-            vf.time_base = self.time_base
-            self.frames += 1
-            for pkt in self.stream.encode(vf):
-                self.bytes += pkt.size
-                self.container.mux(pkt)
-
-    def close(self) -> None:
-        for pkt in self.stream.encode():
-            self.container.mux(pkt)
-        self.container.close()
 
 
 def _fps(store: EpisodeStore) -> int:
@@ -179,7 +142,7 @@ def export_lerobot(
         ep_rows: list[dict] = []
         data_rows: list[pa.Table] = []
         data_bytes, d_file, v_file = 0, 0, 0
-        video: _VideoFile | None = None
+        video: VideoWriter | None = None
         acts_all, state_all, img_sum = [], [], np.zeros((3, 3))  # sum, sum of squares, count
         img_min, img_max = np.full(3, 255.0), np.zeros(3)
         index = 0
@@ -231,7 +194,7 @@ def export_lerobot(
                 np.maximum(img_max, f.max(0) * 255),
             )
             if video is None:
-                video = _VideoFile(
+                video = VideoWriter(
                     tmp
                     / VIDEO_PATH.format(
                         video_key=VIDEO_KEY,

@@ -29,21 +29,18 @@ import numpy as np
 from tqdm import tqdm
 
 from sampo.core.io import atomic_write_json
-from sampo.data.actions import estimate_noop
+from sampo.data.importers.finalize import finalize_import
 from sampo.data.importers.media import resize_frame
+from sampo.data.importers.write import write_source_episode
 from sampo.data.meta import DatasetMeta, EpisodeRecord
 from sampo.data.pusht import dataset_summary
-from sampo.data.splits import make_splits
 from sampo.data.store import (
     EpisodeStore,
     clean_partial_episodes,
     episode_name,
     read_meta,
-    write_episode,
     write_meta,
 )
-
-SPLITS = ("train", "val", "test")
 
 
 @dataclass
@@ -170,10 +167,6 @@ def import_settings(fmt: str, src: Path, opts: ImportOptions) -> dict[str, Any]:
     return {"format": fmt, "src": str(src.resolve()), **dataclasses.asdict(opts)}
 
 
-def _clean_name(key: str) -> str:
-    return key.replace("/", "__")
-
-
 def run_import(importer: Importer, out: str | Path, progress: bool = True) -> dict[str, Any]:
     """Import every episode of ``importer`` into the store at ``out``; returns the summary.
 
@@ -225,7 +218,7 @@ def run_import(importer: Importer, out: str | Path, progress: bool = True) -> di
             if not (out / "meta.json").exists():
                 meta.image_shape = tuple(int(x) for x in ep.frames.shape[1:])
                 write_meta(out, meta)
-            records.append(_write(out, i, ref, ep, meta, opts))
+            records.append(write_source_episode(out, i, ref, ep, meta, opts))
             frames_written += len(ep.frames)
             bar.update(1)
             bar.set_postfix(frames=frames_written)
@@ -279,149 +272,3 @@ def _base_meta(importer: Importer, s: SourceInfo, settings: dict[str, Any]) -> D
         fields=[],
         info=info,
     )
-
-
-def _write(
-    out: Path,
-    index: int,
-    ref: EpisodeRef,
-    ep: SourceEpisode,
-    meta: DatasetMeta,
-    opts: ImportOptions,
-) -> EpisodeRecord:
-    frames = np.asarray(ep.frames)
-    if frames.ndim != 4 or frames.shape[-1] != 3 or frames.dtype != np.uint8:
-        raise ValueError(f"{ref.where}: frames are {frames.shape} {frames.dtype}, not (T, H, W, 3)")
-    if tuple(frames.shape[1:]) != tuple(meta.image_shape):
-        raise ValueError(
-            f"{ref.where}: frames are {frames.shape[1]}x{frames.shape[2]}, earlier episodes "
-            f"{meta.image_shape[0]}x{meta.image_shape[1]}; pass --resize N"
-        )
-    T = frames.shape[0]
-    if T < 2:
-        raise ValueError(f"{ref.where}: episode has {T} frame(s); at least 2 are needed")
-    arrays: dict[str, np.ndarray | None] = {}
-    actions = None
-    if meta.action_dim:
-        if ep.actions is None:
-            raise ValueError(f"{ref.where}: no actions in this episode")
-        raw = np.asarray(ep.actions, dtype=np.float32)
-        if raw.ndim != 2 or raw.shape[0] not in (T - 1, T) or raw.shape[1] != meta.action_dim:
-            raise ValueError(
-                f"{ref.where}: field 'action' has shape {raw.shape}, expected "
-                f"({T - 1} or {T}, {meta.action_dim}) for {T} frames"
-            )
-        if not np.isfinite(raw).all():
-            raise ValueError(f"{ref.where}: field 'action' holds NaN or inf")
-        raw = raw[: T - 1]
-        actions = raw
-        if opts.relative_to:
-            if opts.relative_to not in ep.states:
-                raise ValueError(f"{ref.where}: no field {opts.relative_to!r} (--relative-to)")
-            state = np.asarray(ep.states[opts.relative_to], dtype=np.float32)
-            actions = raw - state[: T - 1]
-            arrays["actions_raw"] = raw
-    for key, st in ep.states.items():
-        st = np.asarray(st)
-        if st.shape[0] != T:
-            raise ValueError(f"{ref.where}: field {key!r} has {st.shape[0]} rows for {T} frames")
-    if ep.states:
-        main = opts.relative_to or next(iter(ep.states))
-        arrays["state"] = np.asarray(ep.states[main], dtype=np.float32)
-        for key, st in ep.states.items():
-            if key != main:
-                arrays[f"state.{_clean_name(key)}"] = np.asarray(st)
-    if ep.rewards is not None:
-        arrays["rewards"] = np.asarray(ep.rewards, dtype=np.float32)[: T - 1]
-    for key, value in ep.extras.items():
-        arrays[_clean_name(key)] = value
-    return write_episode(out, index, frames, actions, instruction=ep.instruction, **arrays)
-
-
-def finalize_import(
-    out: Path,
-    meta: DatasetMeta,
-    records: list[EpisodeRecord],
-    refs: list[EpisodeRef],
-    opts: ImportOptions,
-) -> DatasetMeta:
-    """Bounds, a_∅, statistics and splits of the written episodes; marks the store complete."""
-    meta.episodes = records
-    store = EpisodeStore(out, meta, {})
-    eps = (store._load(r) for r in records)
-    first = store._load(records[0])
-    meta.fields = sorted(
-        k for k in ("rewards", "state", "actions_raw") if getattr(first, k) is not None
-    )
-    if meta.action_dim:
-        acts = np.concatenate([np.asarray(store._load(r).actions) for r in records], axis=0)
-        a_info = meta.info["actions"]
-        if opts.noop is not None:
-            noop = np.asarray(opts.noop, dtype=np.float32)
-            meta.noop_source, a_info["noop"] = "explicit", "given with --noop"
-        elif opts.relative_to:
-            noop = np.zeros(meta.action_dim, dtype=np.float32)
-            meta.noop_source = "explicit"
-            a_info["noop"] = f"zero: commanding the current {opts.relative_to} holds still"
-        else:
-            noop = estimate_noop(
-                ((np.asarray(e.frames), np.asarray(e.actions)) for e in eps),
-                threshold=opts.still_threshold,
-                min_steps=opts.noop_min_steps,
-            )
-            meta.noop_source = "absent" if noop is None else "estimated"
-            a_info["noop"] = (
-                f"median action over stationary steps (mean |o_t+1 - o_t| < "
-                f"{opts.still_threshold}), section III-D"
-                if noop is not None
-                else f"absent: fewer than {opts.noop_min_steps} stationary steps"
-            )
-        meta.noop_action = None if noop is None else [float(x) for x in noop]
-        pool = acts if noop is None else np.concatenate([acts, noop[None]], axis=0)
-        lo, hi = pool.min(0).astype(np.float64), pool.max(0).astype(np.float64)
-        flat = hi - lo < 1e-6
-        lo[flat] -= 1.0
-        hi[flat] += 1.0
-        meta.action_low, meta.action_high = [float(x) for x in lo], [float(x) for x in hi]
-        meta.action_mean = [float(x) for x in acts.mean(0)]
-        meta.action_std = [float(x) for x in acts.std(0)]
-    meta.splits = source_splits([(r.index, ref.split) for r, ref in zip(records, refs)], opts)
-    meta.info["sources"] = [ref.key for ref in refs]
-    meta.complete = True
-    write_meta(out, meta)
-    return meta
-
-
-def source_splits(
-    labels: list[tuple[int, str | None]], opts: ImportOptions
-) -> dict[str, list[int]]:
-    """sampo's splits from the source's: ``opts.test_split`` becomes "test", "train" and "val"
-    stay, another source split keeps its name (prefixed ``source_`` when it would clash);
-    episodes without a source split, and a missing val split, are drawn by a seeded permutation
-    (:func:`sampo.data.splits.make_splits`)."""
-    groups: dict[str, list[int]] = {}
-    for i, s in labels:
-        if s is None:
-            name = ""
-        elif s == opts.test_split:
-            name = "test"
-        elif s in ("train", "val"):
-            name = s
-        else:
-            name = f"source_{s}" if s in SPLITS else s
-        groups.setdefault(name, []).append(i)
-    if set(groups) == {""}:
-        return make_splits(groups[""], opts.val_fraction, opts.test_fraction, opts.seed)
-    out = {k: list(v) for k, v in groups.items() if k}
-    if "" in groups:
-        sub = make_splits(
-            groups[""], opts.val_fraction, 0.0 if "test" in out else opts.test_fraction, opts.seed
-        )
-        for k, v in sub.items():
-            out[k] = sorted(out.get(k, []) + v)
-    if "val" not in out and out.get("train"):
-        sub = make_splits(out["train"], opts.val_fraction, 0.0, opts.seed)
-        out["train"], out["val"] = sub["train"], sub["val"]
-    for k in SPLITS:
-        out.setdefault(k, [])
-    return {k: sorted(v) for k, v in out.items()}
