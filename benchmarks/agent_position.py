@@ -23,8 +23,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # for the test's a
 
 from tests.tokenizer.test_train import agent_position  # noqa: E402
 
-from sampo.data.store import EpisodeStore  # noqa: E402
 from sampo.core.io import atomic_write_json  # noqa: E402
+from sampo.data.store import EpisodeStore  # noqa: E402
 from sampo.tokenizer.autoencoder import Tokenizer, to_uint8  # noqa: E402
 
 

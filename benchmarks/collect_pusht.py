@@ -14,8 +14,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from sampo.data.pusht import CollectConfig, collect_pusht
 from sampo.core.io import atomic_write_json
+from sampo.data.pusht import CollectConfig, collect_pusht
 
 
 def main() -> None:

@@ -23,8 +23,8 @@ from pathlib import Path
 import torch
 
 from sampo.core.io import atomic_write_text
-from sampo.world import WorldModel
 from sampo.tokenizer.pyramid import build_pyramid
+from sampo.world import WorldModel
 from sampo.world.train import load_world_config
 
 

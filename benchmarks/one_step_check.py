@@ -2,8 +2,8 @@
 
     .venv/bin/python benchmarks/one_step_check.py runs/quickstart
 
-Runs ``sampo.apps.quickstart.one_step_check`` (256 spread windows of the test episodes: one-step PSNR
-against copying the last frame, on all windows and on those in which something moves, plain and
+Runs ``sampo.apps.quickstart.one_step_check`` (256 spread windows of the test episodes:
+one-step PSNR against copying the last frame, on all windows and on those in which something moves, plain and
 context-anchored; CF Acc against distant windows' actions) with the code of this checkout, under
 the preset recorded in the run's quickstart.json, and writes
 benchmarks/results/one_step_check.json. Use it after
@@ -20,11 +20,11 @@ from pathlib import Path
 
 import torch
 
-from sampo.data.store import EpisodeStore
-from sampo.core.io import atomic_write_json, read_json
-from sampo.world.persist import load_tokenizer
 from sampo.apps.quickstart import one_step_check
+from sampo.core.io import atomic_write_json, read_json
+from sampo.data.store import EpisodeStore
 from sampo.tokenizer.cache import LatentCache
+from sampo.world.persist import load_tokenizer
 from sampo.world.train import load_world_config
 
 

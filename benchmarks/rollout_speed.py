@@ -32,9 +32,9 @@ import torch
 
 from sampo.core.config import load_config
 from sampo.core.io import atomic_write_json
-from sampo.world import WorldModel, WorldModelConfig, fast_bf16_available
 from sampo.tokenizer.autoencoder import Tokenizer
 from sampo.tokenizer.config import TokenizerConfig
+from sampo.world import WorldModel, WorldModelConfig, fast_bf16_available
 
 RESULTS = Path(__file__).parent / "results"
 
