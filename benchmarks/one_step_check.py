@@ -4,10 +4,10 @@
 
 Runs ``sampo.apps.quickstart.one_step_check`` (256 spread windows of the test episodes:
 one-step PSNR against copying the last frame, on all windows and on those in which something
-moves, plain and context-anchored; CF Acc against distant windows' actions) with the code of this checkout, under
-the preset recorded in the run's quickstart.json, and writes
-benchmarks/results/one_step_check.json. Use it after
-a change to the check itself, so that a trained run need not be trained again.
+moves, plain and context-anchored; CF Acc against distant windows' actions) with the code of
+this checkout, under the preset recorded in the run's quickstart.json, and writes
+benchmarks/results/one_step_check.json. Use it after a change to the check itself, so that a
+trained run need not be trained again.
 """
 
 from __future__ import annotations
