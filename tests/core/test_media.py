@@ -40,3 +40,29 @@ def test_float_frames_and_bad_input(tmp_path, monkeypatch):
         video.save_video(np.full((3, 8, 8, 3), np.nan), tmp_path / "bad")
     with pytest.raises(ValueError, match="frames must be"):
         video.save_video(np.zeros((8, 8, 3, 2)), tmp_path / "bad")
+
+
+def test_to_uint8_has_one_rounding_rule_for_numpy_and_torch():
+    import torch
+
+    # (1, 3, 1, 4): levels just below / at / above a half, and values outside [0, 1]
+    x = np.array([[[[-0.2, 0.5 / 255, 1.49 / 255, 1.2]]]], dtype=np.float32).repeat(3, axis=1)
+    out = video.to_uint8(x)
+    assert out.shape == (1, 1, 4, 3) and out.dtype == np.uint8
+    assert out[0, 0, :, 0].tolist() == [0, 1, 1, 255]  # halves round up, clipped to [0, 255]
+    assert np.array_equal(video.to_uint8(torch.from_numpy(x)), out)
+    # uint8 frames survive the round trip through [0, 1] exactly
+    frames = _frames(2, 5, 7)
+    floats = np.moveaxis(frames, -1, -3).astype(np.float32) / 255.0
+    assert np.array_equal(video.to_uint8(floats), frames)
+
+
+def test_file_sha256_is_the_digest_of_the_bytes(tmp_path):
+    import hashlib
+
+    from sampo.core.io import file_sha256
+
+    path = tmp_path / "blob"
+    data = bytes(range(256)) * 5000  # more than one 1 MiB block
+    path.write_bytes(data)
+    assert file_sha256(path) == hashlib.sha256(data).hexdigest()

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 import torch
 
+from sampo.core.precision import bf16_supported
 from sampo.metrics.fvd import (
-    bf16_supported,
     frechet_distance,
     fvd,
     gaussian_stats,
@@ -121,7 +121,7 @@ def test_fvd_of_the_original_example():
 
 
 def test_bf16_features_stay_close_to_fp32():
-    if not bf16_supported(torch.device("cpu")):
+    if not bf16_supported("cpu"):
         pytest.skip("this CPU has no native bf16")
     videos = torch.zeros(2, 9, 3, 32, 32, dtype=torch.uint8)
     videos[1] = 255

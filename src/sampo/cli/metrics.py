@@ -6,7 +6,7 @@ import argparse
 import json
 import sys
 
-from sampo.metrics.weights import setup_metrics
+from sampo.metrics.setup import setup_metrics
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

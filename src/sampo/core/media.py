@@ -1,6 +1,8 @@
-"""Save sample rollouts as video: mp4 through imageio-ffmpeg when it is installed, else GIF.
+"""Frames as pictures: float frames to uint8 (one rounding rule for the whole package), and sample
+rollouts saved as video, mp4 through imageio-ffmpeg when it is installed, else GIF.
 
-Used by ``sample_fn`` callbacks, which write into ``run_dir/samples/step_XXXXXXX/``.
+Used by ``sample_fn`` callbacks (``run_dir/samples/step_XXXXXXX/``), the tokenizer's decoded
+frames and the evaluation figures.
 """
 
 from __future__ import annotations
@@ -13,6 +15,22 @@ from pathlib import Path
 import imageio.v2 as imageio
 import imageio.v3 as iio
 import numpy as np
+import torch
+
+
+def quantize(x: np.ndarray | torch.Tensor) -> np.ndarray:
+    """Floats in [0, 1] (clipped) -> uint8 in the same layout: ``floor(255 x + 1/2)``, the nearest
+    level with halves rounded up. The one float-to-uint8 rule of sampo."""
+    if isinstance(x, torch.Tensor):
+        x = x.detach().float().cpu().numpy()
+    x = np.clip(np.asarray(x, dtype=np.float32), 0.0, 1.0)
+    return np.floor(x * 255.0 + 0.5).astype(np.uint8)
+
+
+def to_uint8(frames: np.ndarray | torch.Tensor) -> np.ndarray:
+    """Frames ``(..., 3, H, W)`` float in [0, 1] (numpy or torch, e.g. decoded by the tokenizer)
+    -> ``(..., H, W, 3)`` uint8, as an episode store holds them (rounding of :func:`quantize`)."""
+    return np.moveaxis(quantize(frames), -3, -1)
 
 
 def mp4_available() -> bool:
@@ -30,7 +48,7 @@ def _check_frames(frames: np.ndarray) -> np.ndarray:
     if frames.dtype != np.uint8:
         if not np.isfinite(frames).all():
             raise ValueError("save_video: frames contain NaN or inf")
-        frames = (np.clip(frames, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)  # floats in [0, 1]
+        frames = quantize(frames)  # floats in [0, 1]
     if frames.shape[-1] == 1:
         frames = frames.repeat(3, axis=-1)
     return frames

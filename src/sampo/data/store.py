@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sampo.core.io import atomic_write_json, read_json
+from sampo.core.io import atomic_write_json, file_sha256, read_json
 from sampo.data.meta import DatasetMeta, EpisodeRecord
 
 EPISODE_ARRAYS = ("frames", "actions", "rewards", "success", "state", "actions_raw")
@@ -58,14 +58,6 @@ class Episode:
 
 def episode_name(index: int) -> str:
     return f"{index:06d}"
-
-
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def write_episode(
@@ -111,7 +103,7 @@ def write_episode(
             path = tmp / f"{name}.npy"
             np.save(path, np.ascontiguousarray(arr), allow_pickle=False)
             files[name] = {
-                "sha256": _sha256(path),
+                "sha256": file_sha256(path),
                 "shape": list(arr.shape),
                 "dtype": str(arr.dtype),
             }
@@ -246,7 +238,7 @@ class EpisodeStore:
                     f"{path}: shape/dtype {arr.shape} {arr.dtype} differ from episode.json "
                     f"({desc['shape']} {desc['dtype']})"
                 )
-            if verify and _sha256(path) != desc["sha256"]:
+            if verify and file_sha256(path) != desc["sha256"]:
                 raise CorruptEpisodeError(f"{path}: sha256 differs from episode.json (corrupted)")
             arrays[name] = arr
         frames = arrays.pop("frames")

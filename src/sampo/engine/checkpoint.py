@@ -16,7 +16,6 @@ files is reported and skipped by ``find_latest``.
 
 from __future__ import annotations
 
-import hashlib
 import os
 import random
 import re
@@ -32,7 +31,7 @@ import torch
 from safetensors.torch import load_model, save_model
 from torch import nn
 
-from sampo.core.io import atomic_save_torch, atomic_write_json, read_json
+from sampo.core.io import atomic_save_torch, atomic_write_json, file_sha256, read_json
 
 STEP_DIR = re.compile(r"^step_(\d{7,})$")
 MANIFEST = "manifest.json"
@@ -40,14 +39,6 @@ MANIFEST = "manifest.json"
 
 def step_dir_name(step: int) -> str:
     return f"step_{step:07d}"
-
-
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 # ---------------------------------------------------------------- RNG states
@@ -140,7 +131,7 @@ def write_checkpoint(
         manifest = {
             "step": state.get("step"),
             "files": {
-                n: {"size": (tmp / n).stat().st_size, "sha256": _sha256(tmp / n)} for n in files
+                n: {"size": (tmp / n).stat().st_size, "sha256": file_sha256(tmp / n)} for n in files
             },
         }
         atomic_write_json(tmp / MANIFEST, manifest)
@@ -202,7 +193,7 @@ def verify_checkpoint(path: Path) -> str | None:
             return f"{f}: missing"
         if f.stat().st_size != info["size"]:
             return f"{f}: size {f.stat().st_size} != {info['size']} recorded in the manifest"
-        if _sha256(f) != info["sha256"]:
+        if file_sha256(f) != info["sha256"]:
             return f"{f}: checksum does not match the manifest (corrupt)"
     return None
 

@@ -11,12 +11,15 @@ from __future__ import annotations
 import io
 from pathlib import Path
 
+import imageio.v3 as iio
 import numpy as np
 
 from sampo.core.io import atomic_write_bytes
+from sampo.core.media import save_video, to_uint8
 
 
 def _pyplot():
+    # deliberately lazy: matplotlib is heavy to import and only the figures need it
     import matplotlib
 
     matplotlib.use("Agg", force=False)
@@ -31,12 +34,6 @@ def _save(fig, path: Path) -> Path:
     _pyplot().close(fig)
     atomic_write_bytes(Path(path), buf.getvalue())
     return Path(path)
-
-
-def to_uint8(frames: np.ndarray) -> np.ndarray:
-    """Frames ``(..., 3, H, W)`` float in [0, 1] -> ``(..., H, W, 3)`` uint8."""
-    x = np.clip(np.asarray(frames, dtype=np.float32), 0.0, 1.0)
-    return (np.moveaxis(x, -3, -1) * 255.0 + 0.5).astype(np.uint8)
 
 
 def plot_drift(curves: list[list[float]], path: Path, title: str = "") -> Path:
@@ -87,10 +84,6 @@ def rollout_grid(
     in [0, 1] (context frames included in both). Writes ``rollout_grid.mp4`` (or ``.gif``):
     per clip a column pair [truth | prediction], and ``rollout_strip.png``: per clip a truth row
     above a prediction row, time left to right."""
-    import imageio.v3 as iio
-
-    from sampo.core.media import save_video
-
     gt, pr = to_uint8(truth), to_uint8(predicted)  # (B, T, H, W, 3)
     b, t, h, w = gt.shape[:4]
     frames = np.full((t, b * (h + 2), 2 * w + 2, 3), 255, dtype=np.uint8)

@@ -17,6 +17,8 @@ from collections.abc import Callable
 import torch
 import torch.nn.functional as F
 
+from sampo.metrics.lpips import lpips
+
 PSNR_CAP_DB = 100.0
 SSIM_WINDOW = 11
 SSIM_SIGMA = 1.5
@@ -156,8 +158,6 @@ def frame_metric(pred: torch.Tensor, target: torch.Tensor, metric: str, **kwargs
     if metric == "ssim":
         return ssim(pred, target, **kwargs)
     if metric == "lpips":
-        from sampo.metrics.lpips import lpips
-
         return lpips(pred, target, value_range="[0,1]", **kwargs).double()
     raise ValueError(f"unknown metric {metric!r}; choose one of {METRICS}")
 

@@ -41,6 +41,7 @@ import torch
 from tqdm import tqdm
 
 from sampo.core.indexing import batch_slices
+from sampo.core.precision import bf16_supported
 from sampo.metrics.i3d import MIN_FRAMES, get_i3d
 
 I3D_SIZE = 224
@@ -77,24 +78,12 @@ def preprocess(videos: torch.Tensor) -> torch.Tensor:
     return v * 2.0 - 1.0
 
 
-def bf16_supported(device: torch.device) -> bool:
-    """Whether bfloat16 convolutions run natively (CUDA with bf16, or a oneDNN CPU with it)."""
-    if device.type == "cuda":
-        return torch.cuda.is_bf16_supported()
-    if device.type != "cpu" or not torch.backends.mkldnn.is_available():
-        return False
-    try:
-        return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
-    except (AttributeError, RuntimeError):
-        return False
-
-
 def _use_bf16(precision: str, device: torch.device) -> bool:
     if precision not in PRECISIONS:
         raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
     if precision == "fp32":
         return False
-    supported = bf16_supported(device)
+    supported = bf16_supported(device.type)
     if precision == "bf16" and not supported:
         raise RuntimeError(f"bf16 is not supported on {device}; use precision='fp32'")
     return supported

@@ -26,6 +26,7 @@ import torch
 import torch.nn as nn
 
 from sampo.core.io import atomic_save_safetensors, atomic_write_json, load_checked_state, read_json
+from sampo.core.media import to_uint8  # noqa: F401 (decoded frames -> uint8, imported from here)
 from sampo.tokenizer.config import TokenizerConfig
 from sampo.tokenizer.pyramid import build_pyramid
 
@@ -292,9 +293,3 @@ class Tokenizer(nn.Module):
                 f"{path}: field 'fingerprint' {fp} does not match the weights in {weights}"
             )
         return model.to(device).eval().requires_grad_(False)
-
-
-def to_uint8(frames: torch.Tensor) -> np.ndarray:
-    """Decoded ``(..., 3, H, W)`` floats in [0, 1] -> ``(..., H, W, 3)`` uint8, as stored."""
-    x = (frames.detach().float().clamp(0, 1) * 255.0).round().to(torch.uint8)
-    return x.movedim(-3, -1).cpu().numpy()
