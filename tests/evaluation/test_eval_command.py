@@ -60,7 +60,8 @@ def world(tmp_path_factory):
     root = tmp_path_factory.mktemp("eval_world")
     return {
         "root": root,
-        "data": write_square_store(root / "data"),
+        # hold segments: exact zeros and a controller's jitter (near-null, not zero)
+        "data": write_square_store(root / "data", noop_jitter=0.01),
         "ckpt": _awake_checkpoint(root / "ckpt"),
     }
 
@@ -87,8 +88,16 @@ def test_metrics_json_holds_every_metric_as_a_number(report):
     assert -1.0 <= m["aa_cos"] <= 1.0 and 0.0 <= m["cf_acc"] <= 100.0
     assert m["noop_res"] >= 0 and m["drift_100"] > 0 and m["fvd"] >= 0
     assert m["psnr"] > 0 and 0 < m["lpips"] < 1 and -1 <= m["ssim"] <= 1
-    # the square store has exact no-op steps: ā = 0 leaves the ACVF control residual at 0
-    assert m["noop_res"] == 0.0 and m["noop_res_per_scale"] == [0.0] * 4
+    # No-op Res. is read on the near-null steps whose action is not exactly a_∅: at ā = 0 the
+    # control effect is 0 by construction, so a value of 0 there would measure nothing
+    assert m["noop_res"] > 0 and len(m["noop_res_per_scale"]) == 4
+    assert min(m["noop_res_per_scale"]) > 0
+    c = m["counts"]
+    assert 0 < c["noop_exact_zero_steps"] < c["noop_near_null_steps"]
+    assert c["noop_steps"] == min(8, c["noop_near_null_steps"] - c["noop_exact_zero_steps"])
+    share = c["noop_exact_zero_steps"] / c["noop_near_null_steps"]
+    assert m["noop_exact_zero_share"] == pytest.approx(share)
+    assert f"{c['noop_exact_zero_steps']} of {c['noop_near_null_steps']}" in m["notes"]["noop_res"]
     # the control path is open: actions change the velocity at every scale
     assert len(m["action_energy_per_scale"]) == 4 and min(m["action_energy_per_scale"]) > 0
     assert len(m["aa_cos_per_scale"]) == 4 and len(m["drift_curve"]) == 8
@@ -179,7 +188,7 @@ def test_metrics_that_cannot_be_computed_are_null_with_a_reason(world, tmp_path)
     assert not (out / "counterfactual.png").exists() and not (out / "rollout_strip.png").exists()
 
 
-def test_short_clips_give_no_fvd_and_passive_models_no_noop_residual(world, tmp_path):
+def test_short_clips_give_no_fvd_and_passive_models_a_noop_residual(world, tmp_path):
     ckpt = _awake_checkpoint(tmp_path / "concat", "action_mode=concat")
     out = tmp_path / "report"
     rc, _, stderr = _run(
@@ -189,7 +198,9 @@ def test_short_clips_give_no_fvd_and_passive_models_no_noop_residual(world, tmp_
     assert rc == 0, stderr
     m = json.loads((out / "metrics.json").read_text())
     assert m["fvd"] is None and ">= 9" in m["notes"]["fvd"]  # 2 + 3 frames per clip
-    assert "passive" in m["notes"]["noop_res"] and m["noop_res"] is None
+    # the control effect is v(a) - v(a_∅) of the whole network: passive conditioning has one
+    # too (the paper's Table V reports No-op Res. for its passive rows)
+    assert isinstance(m["noop_res"], float) and m["noop_res"] > 0
     assert all(isinstance(m[k], float) for k in ("psnr", "ssim", "lpips", "cf_acc", "aa_cos"))
     assert sorted(p.name for p in out.iterdir()) == [
         "drift_curve.json",

@@ -39,17 +39,27 @@ TINY_MODEL = [
 ]
 
 
-def square_episode(length: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+def square_episode(
+    length: int, rng: np.random.Generator, noop_jitter: float = 0.0
+) -> tuple[np.ndarray, np.ndarray]:
     """Frames ``(T, 64, 64, 3)`` of a square moved by actions ``(T-1, 2)`` in [-1, 1] (4 px per
-    unit), with segments of exact no-op (zero) actions."""
+    unit), with segments of exact no-op (zero) actions; with ``noop_jitter`` > 0, every other
+    hold segment carries a controller's jitter, uniform in [-noop_jitter, noop_jitter] per step
+    (near-null, not zero)."""
     pos = rng.uniform(16, 48, size=2)
     frames = np.zeros((length, 64, 64, 3), dtype=np.uint8)
     actions = np.zeros((length - 1, 2), dtype=np.float32)
-    t = 0
+    t, holds = 0, 0
     while t < length - 1:
         seg = int(rng.integers(3, 8))
-        a = np.zeros(2) if rng.random() < 0.3 else rng.uniform(-1, 1, size=2)
+        hold = rng.random() < 0.3
+        a = np.zeros(2) if hold else rng.uniform(-1, 1, size=2)
         actions[t : t + seg] = a
+        if hold and noop_jitter > 0:
+            n = len(actions[t : t + seg])
+            jitter = rng.uniform(-noop_jitter, noop_jitter, size=(n, 2))
+            actions[t : t + seg] = jitter if holds % 2 else 0.0
+            holds += 1
         t += seg
     for t in range(length):
         x, y = np.clip(pos, 6, 57).astype(int)
@@ -84,9 +94,11 @@ def write_store(
     return root
 
 
-def write_square_store(root: Path, episodes: int = 6, length: int = 30, seed: int = 0) -> Path:
+def write_square_store(
+    root: Path, episodes: int = 6, length: int = 30, seed: int = 0, noop_jitter: float = 0.0
+) -> Path:
     rng = np.random.default_rng(seed)
-    eps = [square_episode(length, rng) for _ in range(episodes)]
+    eps = [square_episode(length, rng, noop_jitter) for _ in range(episodes)]
     splits = {"train": list(range(episodes - 2)), "test": [episodes - 2, episodes - 1]}
     return write_store(root, eps, splits)
 

@@ -12,9 +12,11 @@ import pytest
 import torch
 
 from sampo.data.store import EpisodeStore
+from sampo.evaluation.context import EvalContext, EvalOptions
 from sampo.evaluation.eval_data import EvalData
-from sampo.evaluation.evaluate import EvalContext, EvalOptions, world_metrics
-from sampo.evaluation.probes import Anchors, counterfactual_probe, flow_probe
+from sampo.evaluation.native import world_metrics
+from sampo.evaluation.noop import noop_metrics
+from sampo.evaluation.probes import Anchors, control_split, counterfactual_probe, flow_probe
 from sampo.evaluation.protocols import get_protocol
 from sampo.metrics.world import (
     NOOP_EPS,
@@ -234,6 +236,89 @@ def test_flow_probe_energy_and_noop_residual_vanish_where_the_action_cannot_act(
     assert torch.all(fd_free.action_energy == 0) and fd_free.noop_residual is None
 
 
+def _velocity_inputs(model, scale: int = 2, seed: int = 5):
+    """x_tau, context, history and planner state of one scale, as flow_probe builds them."""
+    a = _anchors(model, batch=4, seed=seed)
+    ctx = a.context
+    states = model.predict_states(ctx, a.context_actions)
+    coarse = [ctx[k][:, -1] for k in range(scale)]  # stand-ins for the finished coarser scales
+    history = model.history_frames([ctx[scale][:, i] for i in range(ctx[0].shape[1])])
+    g = torch.Generator().manual_seed(seed)
+    x = torch.randn(ctx[scale][:, -1].shape, generator=g)
+    return x, scale, coarse, history, states[scale][:, -1]
+
+
+@pytest.mark.parametrize(
+    "overrides",
+    [(), ("acvf_in_blocks=false",), ("action_mode=concat",), ("action_mode=adaln",)],
+    ids=["acvf-in-blocks", "acvf-head-only", "passive-concat", "passive-adaln"],
+)
+@torch.no_grad()
+def test_the_metrics_drift_does_not_depend_on_the_action_in_any_mode(overrides):
+    model = _awake(tiny_model(*overrides), sensitive=True)
+    x, s, coarse, history, h = _velocity_inputs(model)
+    g = torch.Generator().manual_seed(1)
+    a1, a2 = (torch.rand(4, 2, generator=g) * 2 - 1 for _ in range(2))
+    one = control_split(model, x, 0.5, s, coarse, history, h, a1)
+    two = control_split(model, x, 0.5, s, coarse, history, h, a2)
+    assert torch.equal(one.drift, two.drift)  # v(., a_∅): the same whatever a is
+    assert not torch.allclose(one.control, two.control)  # the action does act
+    assert torch.allclose(one.velocity.double(), one.drift.double() + one.control, atol=1e-6)
+    if model.cfg.uses_acvf and model.cfg.acvf_in_blocks:
+        # the ACVF head's own split is what the metric must not read: the blocks' control
+        # residuals feed the hidden state its drift head sees, so that "drift" moves with a
+        head = [model.velocity(x, 0.5, s, coarse, history, h, a) for a in (a1, a2)]
+        assert not torch.allclose(head[0].drift_velocity[0], head[1].drift_velocity[0])
+
+
+def test_noop_residual_counts_the_control_effect_of_the_blocks_too():
+    # ACVF in the blocks, none left in the head: the head's own residual is exactly 0, so the old
+    # reading (head residual / head drift) gave No-op Res. = 0 although the action moves v
+    model = _awake(tiny_model(), sensitive=True)
+    with torch.no_grad():
+        model.renderer.head_acvf.eta.zero_()
+    x, s, coarse, history, h = _velocity_inputs(model)
+    out = model.velocity(x, 0.5, s, coarse, history, h, torch.full((4, 2), 0.01))
+    assert torch.all(out.control_residual[0] == 0)
+    fd = flow_probe(model, _anchors(model, actions=torch.full((6, 3, 2), 0.01)), seed=0)
+    assert torch.all(fd.action_energy > 0)
+    assert torch.all(fd.noop_residual > 0)
+    # a passive model has a No-op residual as well (the paper's Table V reports one)
+    passive = _awake(tiny_model("action_mode=concat"), sensitive=True)
+    fd = flow_probe(passive, _anchors(passive, actions=torch.full((6, 3, 2), 0.01)), seed=0)
+    assert fd.noop_residual is not None and torch.all(fd.noop_residual > 0)
+
+
+def test_noop_res_is_read_on_near_null_non_zero_steps_only(tmp_path):
+    # two episodes: one holds with exact zeros, the other with a controller's small jitter
+    rng = np.random.default_rng(0)
+    still = np.zeros((12, 2))
+    jitter = rng.uniform(-0.01, 0.01, size=(12, 2))
+    data = EvalData(
+        EpisodeStore.open(_action_store(tmp_path / "mixed", [still, jitter])), "test",
+        [1, 2, 4, 8], tiny_tokenizer(),
+    )  # fmt: skip
+    assert data.noop_points(2, None) == [(e, t) for e in (0, 1) for t in range(1, 12)]
+    assert data.noop_points(2, None, exact=True) == [(0, t) for t in range(1, 12)]
+    assert data.noop_points(2, None, exact=False) == [(1, t) for t in range(1, 12)]
+    proto = get_protocol("pusht-fast", ["cf_clips=4"])
+    model = _awake(tiny_model(), sensitive=True)
+    ctx = EvalContext(model, tiny_tokenizer(), data, proto, EvalOptions(progress=False))
+    out = noop_metrics(ctx, seed=0)
+    # exact zeros alone would give 0 by construction; the jittered steps do not
+    assert out.noop_res > 0 and ctx.counts["noop_steps"] == 4
+    assert ctx.counts["noop_exact_zero_steps"] == 11 and ctx.counts["noop_near_null_steps"] == 22
+    assert "11 of 22 near-null steps (50.0 %)" in ctx.notes["noop_res"]
+    # only exact zeros: nothing to measure, and the note says why
+    zeros = EvalData(
+        EpisodeStore.open(_action_store(tmp_path / "zeros", [still])), "test", [1, 2, 4, 8],
+        tiny_tokenizer(),
+    )  # fmt: skip
+    ctx = EvalContext(model, tiny_tokenizer(), zeros, proto, EvalOptions(progress=False))
+    assert noop_metrics(ctx, seed=0).noop_res is None
+    assert "by construction" in ctx.notes["noop_res"]
+
+
 # ---------------------------------------------------------------------------------- CF validity
 
 
@@ -273,7 +358,7 @@ def test_identical_actions_give_no_counterfactual_pair_and_cf_acc_is_null(tmp_pa
     model = _awake(tiny_model(), sensitive=True)
     ctx = EvalContext(model, tiny_tokenizer(), data, proto, EvalOptions(progress=False))
     out = world_metrics(ctx, seed=0)
-    assert out["cf_acc"] is None and "distinct actions" in ctx.notes["cf_acc"]
+    assert out.cf_acc is None and "distinct actions" in ctx.notes["cf_acc"]
     assert ctx.counts["cf_pairs"] == 0 and "4 of 4 points" in ctx.notes["cf_pairs"]
     # black frames never move: no step for AA_cos either, and the reason is given
-    assert out["aa_cos"] is None and "no step with true pooled motion" in ctx.notes["aa_cos"]
+    assert out.aa_cos is None and "no step with true pooled motion" in ctx.notes["aa_cos"]

@@ -18,6 +18,7 @@ from sampo.core.indexing import spread
 from sampo.data.actions import ActionNormalizer
 from sampo.data.store import EpisodeStore
 from sampo.evaluation.probes import Anchors
+from sampo.tokenizer.cache import CACHE_FILE, LatentCache
 from sampo.tokenizer.pyramid import build_pyramid
 
 Point = tuple[int, int]  # (episode, t): t is the index of the last context frame
@@ -114,13 +115,25 @@ class EvalData:
             return [(ep, context - 1) for ep in spread(eps, n)]
         return self.windows(context, steps, n)
 
-    def noop_points(self, context: int, n: int) -> list[Point]:
-        """Up to ``n`` near-null steps t (``noop_mask``) with ``context`` real frames up to t."""
+    def exact_noop_mask(self, ep: int) -> np.ndarray:
+        """``(T-1,)`` bool: the steps whose action is exactly a_∅ (ā = 0 in every component),
+        where the control effect of ACVF (and of any model, v(a) - v(a_∅)) is 0 by construction."""
+        a = self.actions(ep)
+        if a is None or not self.has_noop:
+            return np.zeros(self.lengths[ep] - 1, dtype=bool)
+        return (a == 0).all(-1).numpy()
+
+    def noop_points(self, context: int, n: int | None, exact: bool | None = None) -> list[Point]:
+        """Up to ``n`` (None: all) near-null steps t (``noop_mask``) with ``context`` real
+        frames up to t: all of them (``exact=None``), only those whose action is exactly a_∅
+        (``True``), or only the non-zero ones (``False``)."""
         pts = []
         for ep in self.episodes:
             mask = self.noop_mask(ep)
+            if exact is not None:
+                mask = mask & (self.exact_noop_mask(ep) == exact)
             pts += [(ep, int(t)) for t in np.nonzero(mask)[0] if t >= context - 1]
-        return spread(pts, n)
+        return pts if n is None else spread(pts, n)
 
     def anchors(self, points: list[Point], context: int, steps: int) -> Anchors:
         """Stack the real context ``z_{t-Tc+1..t}``, future ``z_{t+1..t+L}`` and actions."""
@@ -184,8 +197,6 @@ class EvalData:
 def resolve_latent_cache(candidates: list[str | Path | None], tokenizer, store):
     """The first latent cache among ``candidates`` that exists and matches the tokenizer and the
     data, with a note for each one refused; (None, notes) when none does."""
-    from sampo.tokenizer.cache import CACHE_FILE, LatentCache
-
     notes = []
     for c in candidates:
         if c is None or not (Path(c) / CACHE_FILE).exists():

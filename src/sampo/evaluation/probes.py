@@ -105,11 +105,46 @@ def counterfactual_probe(
 
 
 @dataclass
+class ControlSplit:
+    """The velocity of one scale under an action, split into what the action changes and what it
+    does not, at the same x_tau, tau, context and planner state."""
+
+    velocity: torch.Tensor  # v^s(x_tau, tau, a) float32 (B, C, H_s, W_s)
+    drift: torch.Tensor  # v^s(x_tau, tau, a_∅): the drift of eq. (32), action-free by definition
+    control: torch.Tensor  # v^s(., a) - v^s(., a_∅) float64: the whole network's control effect
+
+
+def control_split(
+    model,
+    x_tau: torch.Tensor,
+    flow_time: float,
+    scale: int,
+    coarse: list[torch.Tensor],
+    history: torch.Tensor,
+    state: torch.Tensor,
+    action: torch.Tensor,
+) -> ControlSplit:
+    """``v(x_tau, tau, a)`` and ``v(x_tau, tau, a_∅)`` (ā = 0) of the whole network.
+
+    The metrics read the control effect and the drift from these two calls, not from the ACVF
+    head's own split (``VelocityOutput.control_residual`` / ``drift_velocity``): with
+    ``acvf_in_blocks`` the control residuals of the renderer blocks feed the hidden state the
+    drift head reads, so the head's "drift" changes with the action and its residual is only part
+    of the action's effect; a passive model (concat, AdaLN, cross-attention) has no split at all.
+    ``v(., a_∅)`` does not depend on ``a`` in any mode."""
+    v = model.velocity(x_tau, flow_time, scale, coarse, history, state, action).velocity[0]
+    null = torch.zeros_like(action)
+    v0 = model.velocity(x_tau, flow_time, scale, coarse, history, state, null).velocity[0]
+    v, v0 = v.float(), v0.float()
+    return ControlSplit(v, v0, v.double() - v0.double())
+
+
+@dataclass
 class FlowDiagnostics:
     """Per anchor and scale, averaged over the flow times of the sampled ODE path."""
 
     action_energy: torch.Tensor  # (B, S) E_s(a_t); exactly 0 for an action-free model
-    noop_residual: torch.Tensor | None  # (B, S) eq. (32) ratio in %; None without ACVF
+    noop_residual: torch.Tensor | None  # (B, S) eq. (32) ratio in %; None for action-free
 
 
 @torch.no_grad()
@@ -118,20 +153,19 @@ def flow_probe(model, anchors: Anchors, seed: int, dtype: str | None = None) -> 
     under its factual action a_t: coarse to fine, Euler from x_0 in the model's ``ode_steps``
     for each scale, the coarser scales of z_{t+1} taken from this same path. At every node
     tau_k = k / n the velocity is evaluated under a_t and under the no-op a_∅ (ā = 0), with the
-    same x_tau, tau, context and planner state: their difference gives E_s(a_t), and the ACVF
-    split of v(., a_t) gives the No-op residual ratio of eq. (32). An action-free model's
-    velocity does not depend on the action, so its E_s is 0 by construction."""
+    same x_tau, tau, context and planner state (:func:`control_split`): the difference
+    ``Delta v = v(., a_t) - v(., a_∅)`` gives E_s(a_t) = RMS(Delta v), and the No-op residual
+    ratio of eq. (32) is ``100 RMS(Delta v) / (RMS(v(., a_∅)) + eps)``, for ACVF and passive
+    models alike. An action-free model's velocity does not depend on the action, so its E_s is 0
+    by construction (and it has no No-op residual)."""
     cfg, dev = model.cfg, _device(model)
     was_training = model.training
     model.eval()
     ctx = [z.to(dev).float() for z in anchors.context]
     b, tc = ctx[0].shape[:2]
-    action = null = None
+    action = past = None
     if cfg.action_conditioned:
         action = anchors.actions[:, 0].to(dev).float()  # (B, A)
-        null = torch.zeros_like(action)
-    past = None
-    if cfg.action_conditioned:
         past = anchors.context_actions
         past = torch.zeros(b, 0, cfg.action_dim) if past is None or tc < 2 else past
         past = past.to(dev).float()
@@ -148,18 +182,17 @@ def flow_probe(model, anchors: Anchors, seed: int, dtype: str | None = None) -> 
             e_s, r_s = [], []
             for k in range(n):
                 tau = k / n
-                out = model.velocity(x, tau, s, coarse, history, h, action)
-                v = out.velocity[0].float()
-                if action is not None:
-                    v0 = model.velocity(x, tau, s, coarse, history, h, null).velocity[0]
-                    e_s.append(action_energy(v, v0.float()))
-                if out.control_residual is not None:
-                    r_s.append(noop_residual(out.control_residual[0], out.drift_velocity[0]))
+                if action is None:
+                    v = model.velocity(x, tau, s, coarse, history, h, None).velocity[0].float()
+                else:
+                    split = control_split(model, x, tau, s, coarse, history, h, action)
+                    v = split.velocity
+                    e_s.append(action_energy(split.velocity, split.drift))
+                    r_s.append(noop_residual(split.control, split.drift))
                 x = x + v / n
             coarse.append(model.from_flow(x, history))
             if e_s:
                 energy.append(torch.stack(e_s).mean(0))
-            if r_s:
                 ratio.append(torch.stack(r_s).mean(0))
     model.train(was_training)
     return FlowDiagnostics(

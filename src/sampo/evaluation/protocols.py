@@ -30,7 +30,11 @@ The world-model-native metrics of section IV-D read:
 - ``cf_delta_a``: a pair counts only when ``||a - ã||_2 > cf_delta_a`` (centred actions, over
   the flattened chunk);
 - ``aa_min_motion``: AA_cos counts a (step, scale) only when the true pooled latent motion
-  ``||Pool_s(z_{t+1}) - Pool_s(z_t)||_2`` exceeds it (delta_z of eq. 16).
+  ``||Pool_s(z_{t+1}) - Pool_s(z_t)||_2`` exceeds it (delta_z of eq. 16); so does the action gain
+  (ours);
+- ``gain_chunk`` / ``gain_clips`` / ``gain_min_displacement``: the PushT object gains (ours):
+  windows rolled out ``gain_chunk`` steps (null clips: ``cf_clips``), counted when the true
+  agent / block moved more than ``gain_min_displacement`` world units (of 512).
 
 A protocol may also be a YAML file whose keys are the fields of :class:`Protocol`.
 """
@@ -66,6 +70,9 @@ class Protocol:
     aa_min_motion: float = 0.05  # minimum true pooled motion of a step counted by AA_cos
     lpips_net: str = "alex"  # alex | vgg
     clips: str = "spread"  # first | spread: which windows of the episodes are the videos
+    gain_chunk: int = 8  # PushT object gains: steps of the chunk (and 1 step ahead)
+    gain_clips: int | None = None  # windows for the PushT object gains; None: cf_clips
+    gain_min_displacement: float = 4.0  # world units (of 512) of real motion for a gain window
 
     @property
     def fvd_samples_used(self) -> int:
@@ -97,6 +104,11 @@ class Protocol:
             self.cf_delta_a >= 0 and self.aa_min_motion >= 0,
             "cf_delta_a and aa_min_motion must be >= 0",
         )
+        need(
+            self.gain_chunk >= 2 and (self.gain_clips is None or self.gain_clips >= 1),
+            "gain_chunk must be >= 2 and gain_clips null or >= 1",
+        )
+        need(self.gain_min_displacement >= 0, "gain_min_displacement must be >= 0")
         need(self.clips in ("first", "spread"), f"clips must be first|spread, got {self.clips!r}")
         need(
             self.lpips_net in ("alex", "vgg"),

@@ -1,11 +1,15 @@
 """The evaluation report: ``metrics.json`` for programs, ``report.md`` for people.
 
-``metrics.json`` holds the flat keys ``psnr ssim lpips fvd aa_cos cf_acc noop_res drift_100``
-(the mean over seeds; ``null`` for a metric that could not be computed, with the reason under
-``notes``), the per-scale extras ``aa_cos_per_scale``, ``action_energy_per_scale``,
-``noop_res_per_scale``, ``drift_curve``, the standard deviations over seeds under ``std``, every
-seed's values under ``per_seed``, the counts of what was evaluated, the protocol, the checkpoint
-and the definitions used. ``drift_curve.json`` holds the curve of every seed. All writes atomic.
+``metrics.json`` holds the flat keys ``psnr ssim lpips fvd aa_cos action_gain cf_acc noop_res
+drift_100`` (the mean over seeds; ``null`` for a metric that could not be computed, with the
+reason under ``notes``), the extras ``action_energy`` and, on PushT, ``agent_gain_1 agent_gain_8
+block_gain_1 block_gain_8`` with the shares of moving windows whose predicted object was lost
+(``agent_lost_1`` ...), the per-scale lists ``aa_cos_per_scale``, ``action_gain_per_scale``,
+``action_energy_per_scale``, ``noop_res_per_scale``, ``drift_curve``, the standard deviations
+over seeds under ``std``, every seed's values under ``per_seed``, the counts of what was
+evaluated, ``noop_exact_zero_share``, the protocol, the checkpoint and the definitions used.
+The action gain and the PushT gains are ours (the paper has no such metric). ``drift_curve.json``
+holds the curve of every seed. All writes atomic.
 """
 
 from __future__ import annotations
@@ -19,9 +23,35 @@ import numpy as np
 from sampo import __version__
 from sampo.core.io import atomic_write_json, atomic_write_text
 
-METRIC_KEYS = ("psnr", "ssim", "lpips", "fvd", "aa_cos", "cf_acc", "noop_res", "drift_100")
-EXTRA_SCALARS = ("action_energy",)
-LIST_KEYS = ("aa_cos_per_scale", "action_energy_per_scale", "noop_res_per_scale", "drift_curve")
+METRIC_KEYS = (
+    "psnr",
+    "ssim",
+    "lpips",
+    "fvd",
+    "aa_cos",
+    "action_gain",
+    "cf_acc",
+    "noop_res",
+    "drift_100",
+)
+PUSHT_KEYS = (
+    "agent_gain_1",
+    "agent_gain_8",
+    "block_gain_1",
+    "block_gain_8",
+    "agent_lost_1",
+    "agent_lost_8",
+    "block_lost_1",
+    "block_lost_8",
+)
+EXTRA_SCALARS = ("action_energy", *PUSHT_KEYS)
+LIST_KEYS = (
+    "aa_cos_per_scale",
+    "action_gain_per_scale",
+    "action_energy_per_scale",
+    "noop_res_per_scale",
+    "drift_curve",
+)
 
 # name, unit, better, what it is (for the table and the definitions section)
 DESCRIPTIONS: dict[str, tuple[str, str, str, str]] = {
@@ -30,10 +60,19 @@ DESCRIPTIONS: dict[str, tuple[str, str, str, str]] = {
     "lpips": ("LPIPS", "", "↓", "per predicted frame"),
     "fvd": ("FVD", "", "↓", "I3D (Kinetics-400) Fréchet distance"),
     "aa_cos": ("AA_cos", "", "↑", "eq. 29, pooled latent displacement cosine"),
+    "action_gain": ("Action gain", "", "→ 1", "ours: <Δẑ, Δz> / ‖Δz‖² of AA_cos's pooled motion"),
     "cf_acc": ("CF Acc.", "%", "↑", "eq. 31, factual vs mismatched chunk, ties = 1/2"),
-    "noop_res": ("No-op Res.", "%", "↓", "eq. 32, on near-null steps"),
+    "noop_res": ("No-op Res.", "%", "↓", "eq. 32, on near-null non-zero steps"),
     "drift_100": ("Drift_100", "", "↓", "eq. 33, pyramid RMS over the rollout"),
     "action_energy": ("E(a)", "", "", "per-scale action energy, mean over scales"),
+    "agent_gain_1": ("Agent gain (1 step)", "", "→ 1", "ours: PushT agent displacement gain"),
+    "agent_gain_8": ("Agent gain (chunk)", "", "→ 1", "ours: same over gain_chunk steps"),
+    "block_gain_1": ("Block gain (1 step)", "", "→ 1", "ours: PushT T-block displacement gain"),
+    "block_gain_8": ("Block gain (chunk)", "", "→ 1", "ours: same over gain_chunk steps"),
+    "agent_lost_1": ("Agent lost (1 step)", "", "↓", "share of moving windows, agent not found"),
+    "agent_lost_8": ("Agent lost (chunk)", "", "↓", "same after gain_chunk steps"),
+    "block_lost_1": ("Block lost (1 step)", "", "↓", "share of moving windows, block not found"),
+    "block_lost_8": ("Block lost (chunk)", "", "↓", "same after gain_chunk steps"),
 }
 
 DEFINITIONS = {
@@ -47,8 +86,23 @@ DEFINITIONS = {
     "cf_chunk-step rollout (or the mean over it, cf_compare) from the same real history, planner "
     "state and sampling noise; ã is a temporally mismatched chunk of the same episode (else of "
     "another), kept only when ||a - ã||_2 > cf_delta_a",
-    "noop_res": "100 * RMS(Delta v_ctrl^s) / (RMS(v_drift^s) + 1e-6) on near-null steps, averaged "
-    "over scales and the Euler nodes tau_k = k/n of the ODE path sampled under the step's action",
+    "action_gain": "ours (the paper has no such metric): mean over the (step, scale) pairs of "
+    "AA_cos of <Δẑ, Δz> / ||Δz||^2 with Δẑ = Pool_s(z^_{t+1}) - Pool_s(z_t), Δz = "
+    "Pool_s(z_{t+1}) - Pool_s(z_t): 1 = moves as far as reality, 0 = does not move, 0.5 = half "
+    "as far; AA_cos gives the direction, the gain the amount",
+    "noop_res": "100 * RMS(Delta v^s) / (RMS(v^s(x_tau, tau, a_∅)) + 1e-6) with the control effect "
+    "Delta v^s = v^s(x_tau, tau, a) - v^s(x_tau, tau, a_∅) of the whole network (not the ACVF "
+    "head's own split, whose drift reads the blocks' control residuals), on near-null steps whose "
+    "action is not exactly a_∅ (there the effect is 0 by construction; their share is "
+    "noop_exact_zero_share), averaged over scales and the Euler nodes tau_k = k/n of the ODE path "
+    "sampled under the step's action",
+    "pusht_gains": "ours (PushT only): at gain_clips windows a gain_chunk-step rollout under the "
+    "true actions; a colour finder (sampo.data.pusht_detect) reads the agent's and the T block's "
+    "centres on the real frames x_t, x_{t+1}, x_{t+K} and on the decoded x^_{t+1}, x^_{t+K} "
+    "(start: the tokenizer's reconstruction of x_t); gain = mean of <p^ - p^_t, p - p_t> / "
+    "||p - p_t||^2 over windows whose object moved more than gain_min_displacement world units "
+    "(of 512); *_lost_k: share of those windows whose predicted object was not found (left out "
+    "of the gain)",
     "action_energy": "E_s(a) = RMS(v^s(x_tau, tau, a) - v^s(x_tau, tau, a_∅)) at the same x_tau, "
     "tau, context and planner state, averaged over the Euler nodes of the sampled path",
     "drift_100": "mean over k = 1..K of d(z^_{t+k}, z_{t+k}) in a self-conditioned rollout with "
@@ -150,7 +204,12 @@ def _per_scale_table(metrics: dict[str, Any]) -> list[str]:
     scales = (metrics.get("model") or {}).get("scales") or []
     cols = [
         (k, DESCRIPTIONS.get(k.replace("_per_scale", ""), (k,))[0])
-        for k in ("aa_cos_per_scale", "action_energy_per_scale", "noop_res_per_scale")
+        for k in (
+            "aa_cos_per_scale",
+            "action_gain_per_scale",
+            "action_energy_per_scale",
+            "noop_res_per_scale",
+        )
         if metrics.get(k)
     ]
     if not cols:
@@ -202,7 +261,13 @@ def render_markdown(metrics: dict[str, Any], files: list[str]) -> str:
         "|---|---|---|---|",
     ]
     std = metrics.get("std") or {}
-    for key in (*METRIC_KEYS, *EXTRA_SCALARS):
+    notes = metrics.get("notes") or {}
+    rows = [*METRIC_KEYS, *EXTRA_SCALARS]
+    if all(metrics.get(k) is None for k in PUSHT_KEYS) and str(
+        notes.get(PUSHT_KEYS[0], "")
+    ).startswith("not PushT"):
+        rows = [k for k in rows if k not in PUSHT_KEYS]  # no agent or block in this data
+    for key in rows:
         name, unit, better, what = DESCRIPTIONS[key]
         value = _fmt(metrics.get(key), std.get(key))
         if metrics.get(key) is not None and unit:
@@ -239,7 +304,6 @@ def render_markdown(metrics: dict[str, Any], files: list[str]) -> str:
     counts = metrics.get("counts") or {}
     if counts:
         lines += ["", "## Counts", "", ", ".join(f"{k}: {v}" for k, v in counts.items())]
-    notes = metrics.get("notes") or {}
     if notes:
         lines += ["", "## Notes", ""] + [f"- **{k}**: {v}" for k, v in notes.items()]
     lines += ["", "## Definitions", ""]

@@ -63,12 +63,43 @@ def rms(x: torch.Tensor) -> torch.Tensor:
 
 @dataclass
 class Alignment:
-    """Equation (29): the mean over valid (step, scale) pairs and per scale (None: no pair)."""
+    """A mean over valid (step, scale) pairs and per scale (None: no pair); equation (29) for
+    AA_cos, and the same layout for the action gain of :mod:`sampo.metrics.gain`."""
 
     mean: float | None
     per_scale: list[float | None]
     pairs: int  # valid (step, scale) pairs
     per_scale_pairs: list[int]
+
+    @classmethod
+    def of(cls, values: Sequence[torch.Tensor]) -> Alignment:
+        """From the values of the valid pairs of each scale ``[(n_s,)]``."""
+        flat = torch.cat(list(values))
+        return cls(
+            float(flat.mean()) if len(flat) else None,
+            [float(v.mean()) if len(v) else None for v in values],
+            len(flat),
+            [len(v) for v in values],
+        )
+
+
+def pooled_motion(
+    pool,
+    current: Sequence[torch.Tensor],
+    predicted: Sequence[torch.Tensor],
+    target: Sequence[torch.Tensor],
+) -> list[tuple[torch.Tensor, torch.Tensor]]:
+    """Per scale the predicted and the true pooled motion ``(Pool_s(z^_{t+1}) - Pool_s(z_t),
+    Pool_s(z_{t+1}) - Pool_s(z_t))``, each ``(N, D)`` float64 (``pool(z, s)``: Pool_s of eq. 7)."""
+    _check_pyramids(current, predicted)
+    _check_pyramids(current, target)
+    out = []
+    for s in range(len(current)):
+        z_t = pool(current[s].float(), s)  # (N, D)
+        d_pred = pool(predicted[s].float(), s) - z_t
+        d_true = pool(target[s].float(), s) - z_t
+        out.append((d_pred.double(), d_true.double()))
+    return out
 
 
 def action_alignment(
@@ -84,20 +115,11 @@ def action_alignment(
     W_s)]`` (N steps). ``pool(z, s)`` is Pool_s of eq. (7) (``WorldModel.pool``). A predicted
     displacement of zero has cosine 0.
     """
-    _check_pyramids(current, predicted)
-    _check_pyramids(current, target)
-    cos_all, per_scale, counts = [], [], []
-    for s in range(len(current)):
-        z_t = pool(current[s].float(), s)  # (N, D)
-        d_pred = pool(predicted[s].float(), s) - z_t
-        d_true = pool(target[s].float(), s) - z_t
+    cos = []
+    for d_pred, d_true in pooled_motion(pool, current, predicted, target):
         valid = d_true.norm(dim=-1) > min_motion  # (N,)
-        cos = F.cosine_similarity(d_pred.double(), d_true.double(), dim=-1, eps=1e-12)[valid]
-        cos_all.append(cos)
-        counts.append(int(valid.sum()))
-        per_scale.append(float(cos.mean()) if len(cos) else None)
-    flat = torch.cat(cos_all)
-    return Alignment(float(flat.mean()) if len(flat) else None, per_scale, len(flat), counts)
+        cos.append(F.cosine_similarity(d_pred, d_true, dim=-1, eps=1e-12)[valid])
+    return Alignment.of(cos)
 
 
 # ---------------------------------------------------------------------------------- CF Acc

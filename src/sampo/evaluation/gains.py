@@ -1,0 +1,124 @@
+"""PushT object gains (ours; the paper has no such metric): how far the predicted agent and the
+predicted T block move against how far they really move, one step ahead and over a
+``gain_chunk``-step chunk (8 by default), so that object dynamics are measured and not only the
+latent motion of the action gain.
+
+At ``gain_clips`` held-out windows the model rolls out ``gain_chunk`` steps under the true
+actions from the real context (Algorithm 2, self-conditioned after the first step). The colour
+finder of :mod:`sampo.data.pusht_detect` reads the agent's and the block's centres (world units)
+on the real frames ``x_t, x_{t+1}, x_{t+K}`` and on the decoded predictions ``x^_{t+1},
+x^_{t+K}``; the prediction's start is the tokenizer's reconstruction of ``x_t``, so an offset of
+the finder on decoded frames cancels. Per object and horizon k the gain is
+:func:`~sampo.metrics.gain.displacement_gain` over the windows whose object really moved more
+than ``gain_min_displacement`` world units (the frame is 512 units wide). A window whose
+predicted object is not found (faded away, or off the frame) is left out of the gain and counted
+in ``*_lost_k``, the share of such windows among those with real motion.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import numpy as np
+import torch
+
+from sampo.core.media import to_uint8
+from sampo.data.meta import DatasetMeta
+from sampo.data.pusht_detect import detect
+from sampo.evaluation.context import EvalContext, stage_seed
+from sampo.evaluation.probes import predict_chunk
+from sampo.metrics.gain import displacement_gain
+
+
+@dataclass
+class PushTGains:
+    agent_gain_1: float | None = None
+    agent_gain_8: float | None = None  # over gain_chunk steps (the key keeps the default's name)
+    block_gain_1: float | None = None
+    block_gain_8: float | None = None
+    agent_lost_1: float | None = None  # share of moving windows whose predicted agent is lost
+    agent_lost_8: float | None = None
+    block_lost_1: float | None = None
+    block_lost_8: float | None = None
+
+
+KEYS = tuple(f.name for f in fields(PushTGains))
+
+
+def is_pusht(meta: DatasetMeta) -> bool:
+    """Data rendered by gym-pusht (``sampo collect-pusht`` writes ``source: gym-pusht X``)."""
+    return meta.source.lower().replace("_", "-").startswith("gym-pusht")
+
+
+def frame_gains(
+    true: np.ndarray, pred: np.ndarray, min_displacement: float, counts: dict[str, int]
+) -> PushTGains:
+    """The gains from frames: ``true (N, 3, H, W, 3)`` uint8 = real ``x_t, x_{t+1}, x_{t+K}``,
+    ``pred`` the same layout with the prediction's start (the reconstruction of ``x_t``) and
+    ``x^_{t+1}, x^_{t+K}``. ``counts`` receives the number of windows each gain averages."""
+    if true.shape != pred.shape or true.ndim != 5 or true.shape[1] != 3:
+        raise ValueError(f"frames must be (N, 3, H, W, 3) alike, got {true.shape} and {pred.shape}")
+    dt, dp = detect(true), detect(pred)
+    out = PushTGains()
+    for obj in ("agent", "block"):
+        t = torch.from_numpy(np.asarray(getattr(dt, obj), dtype=np.float64))  # (N, 3, 2)
+        p = torch.from_numpy(np.asarray(getattr(dp, obj), dtype=np.float64))
+        for i, k in ((1, "1"), (2, "8")):
+            g = displacement_gain(t[:, 0], p[:, i], t[:, i], min_displacement, p[:, 0])
+            moving = torch.isfinite(t[:, [0, i]]).all(-1).all(-1)
+            moving &= (t[:, i] - t[:, 0]).nan_to_num(0.0).norm(dim=-1) > min_displacement
+            n = int(moving.sum())
+            counts[f"{obj}_moving_{k}"], counts[f"{obj}_gain_{k}_windows"] = n, g.pairs
+            setattr(out, f"{obj}_gain_{k}", g.mean)
+            setattr(out, f"{obj}_lost_{k}", None if n == 0 else (n - g.pairs) / n)
+    return out
+
+
+def pusht_gains(ctx: EvalContext, seed: int) -> PushTGains:
+    """The agent's and the block's displacement gains on PushT data (null elsewhere)."""
+    p, o, data, model = ctx.protocol, ctx.options, ctx.data, ctx.model
+    meta = data.store.meta
+    why = None
+    if not is_pusht(meta):
+        why = f"not PushT data (source {meta.source!r}): no agent or block to find"
+    elif not model.cfg.action_conditioned:
+        why = "the model is action-free"
+    k = p.gain_chunk
+    points = [] if why else data.windows(p.context, k, p.gain_clips or p.cf_clips)
+    if not why and not points:
+        why = f"no window of {p.context}+{k} frames in split {p.split!r}"
+    if why:
+        for key in KEYS:
+            ctx.note(key, why)
+        return PushTGains()
+    true, pred = [], []
+    for j, b in ctx.batches(data.anchors(points, p.context, k)):
+        z = predict_chunk(
+            model, b.context, b.context_actions, b.actions, stage_seed(seed, 7, j), dtype=o.dtype
+        )[-1]  # finest scale z^S = f^0: (B, K, C, h, w)
+        start = b.context[-1][:, -1]  # the real z_t
+        f0 = torch.stack([start, z[:, 0], z[:, k - 1]], 1)  # (B, 3, C, h, w)
+        with torch.no_grad():
+            pred.append(to_uint8(ctx.tokenizer.decode(f0)))
+    for ep, t in points:
+        frames = data.frames(ep)
+        true.append(np.stack([frames[t], frames[t + 1], frames[t + k]]))
+    ctx.counts["gain_windows"] = len(points)
+    out = frame_gains(np.stack(true), np.concatenate(pred), p.gain_min_displacement, ctx.counts)
+    for obj in ("agent", "block"):
+        for k in ("1", "8"):
+            n = ctx.counts[f"{obj}_moving_{k}"]
+            steps = "1 step" if k == "1" else f"{p.gain_chunk} steps"
+            if n == 0:
+                why = (
+                    f"no window where the true {obj} moved > {p.gain_min_displacement} world "
+                    f"units in {steps}"
+                )
+                ctx.note(f"{obj}_gain_{k}", why)
+                ctx.note(f"{obj}_lost_{k}", why)
+            elif getattr(out, f"{obj}_gain_{k}") is None:
+                ctx.note(
+                    f"{obj}_gain_{k}",
+                    f"the predicted {obj} was not found in any of the {n} windows where it moved",
+                )
+    return out
