@@ -21,8 +21,12 @@ Conventions (also written into every report):
   ``tie_rtol`` are ties (floating-point round-off, never a real preference).
 - **No-op Res.** (eq. 32): ``100 * RMS(Delta v_ctrl^s) / (RMS(v_drift^s) + eps)`` per no-op step,
   scale and flow time, averaged (RMS = L2 / sqrt(n_s): the ratio is the paper's, ``eps`` is per
-  element).
+  element). The evaluation takes ``Delta v_ctrl = v(., a) - v(., a_∅)`` of the whole network and
+  ``v_drift = v(., a_∅)`` (:func:`sampo.evaluation.probes.control_split`), on near-null steps
+  whose action is not exactly a_∅.
 - **E_s(a)**: ``RMS(v^s(., a) - v^s(., a_∅))``, per scale (per-element, so scales compare).
+
+The action gain (ours, not the paper's) is in :mod:`sampo.metrics.gain`.
 """
 
 from __future__ import annotations
