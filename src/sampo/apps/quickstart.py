@@ -97,8 +97,9 @@ def quickstart(
         options=EvalOptions(progress=progress), latents=out / "latents",
     )  # fmt: skip
     evaluated = {k: metrics.get(k) for k in
-                 ("psnr", "ssim", "lpips", "fvd", "aa_cos", "cf_acc", "noop_res", "drift_100",
-                  "notes")}  # fmt: skip
+                 ("psnr", "ssim", "lpips", "fvd", "aa_cos", "action_gain", "cf_acc", "noop_res",
+                  "noop_exact_zero_share", "drift_100", "agent_gain_1", "agent_gain_8",
+                  "block_gain_1", "block_gain_8", "notes")}  # fmt: skip
     evaluated["one_step_test"] = one_step_check(out, world_cfg.data, cache)
     stage("eval", t, evaluated)
     banner(f"done: report {out / 'eval' / 'report.md'}, summary {summary_path}")
