@@ -18,7 +18,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description=(
             "Evaluate a saved world model (WorldModel.save_pretrained, or a `sampo train` run "
             "directory) on the held-out split of --data under a protocol. Writes OUT/metrics.json "
-            "(psnr, ssim, lpips, fvd, aa_cos, action_gain, cf_acc, noop_res, drift_100, the PushT gains; null with the reason "
+            "(psnr, ssim, lpips, fvd, aa_cos, action_gain, cf_acc, noop_res, drift_100, the "
+            "PushT gains; null with the reason "
             "under notes when a metric cannot be computed), OUT/report.md, drift and action-energy "
             "plots, a ground truth vs prediction video and strip, and the counterfactual figure. "
             f"Protocols: {', '.join(sorted(PROTOCOLS))}, or a YAML file of protocol fields."
