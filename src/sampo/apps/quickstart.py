@@ -24,6 +24,7 @@ from typing import Any
 
 from sampo.core.config import load_config, read_preset
 from sampo.core.io import atomic_write_json
+from sampo.core.lock import locks_dir
 
 PRESET = "pusht-quick"
 
@@ -40,6 +41,7 @@ def _collect_config(raw: dict[str, Any], episodes: int | None, seed: int | None)
     return cfg
 
 
+@locks_dir("out", "sampo quickstart")
 def quickstart(
     out: str | Path = "runs/quickstart",
     episodes: int | None = None,

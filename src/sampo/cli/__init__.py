@@ -4,6 +4,11 @@ Each command group is a module of this package with ``register(subparsers)``; th
 gathers them (``COMMAND_MODULES``), and ``common`` holds the shared options. Conventions shared by
 all commands: ``--data DIR`` (an episode store), ``--out DIR`` (a run or dataset directory),
 ``--preset NAME`` (a shipped YAML preset), then ``key=value`` overrides.
+
+Errors: bad input (a corrupt file, a wrong key, a directory in use) is one line
+``sampo CMD: error: ...`` naming the file or key, exit code 2; any other exception is one line
+too, exit code 1. ``--debug`` (anywhere on the line) shows the traceback instead, and warnings in
+Python's own format; without it a warning is one line ``sampo CMD: warning: ...``.
 """
 
 from __future__ import annotations
@@ -11,9 +16,14 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
+import warnings
 
 from sampo import __version__
 from sampo.core.config import ConfigError
+from sampo.core.lock import DirectoryLockedError
+
+# Errors of the input or the environment: one line, exit code 2.
+USER_ERRORS = (ConfigError, ValueError, OSError, DirectoryLockedError)
 
 # Every command group: a module of this package with ``register(subparsers)``. A group that fails
 # to import is an error, never a silently missing command.
@@ -35,13 +45,26 @@ def build_parser() -> argparse.ArgumentParser:
         description="SAMPO++ action-controlled world models: data, training, evaluation, control.",
     )
     parser.add_argument("--version", action="version", version=f"sampo {__version__}")
+    parser.add_argument(
+        "--debug",
+        action="store_true",
+        help="show the traceback of an error (the option may stand anywhere on the line)",
+    )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMAND_MODULES:
         importlib.import_module(f"sampo.cli.{name}").register(sub)
     return parser
 
 
+def _one_line(exc: BaseException) -> str:
+    lines = [x.strip() for x in str(exc).strip().splitlines() if x.strip()]
+    return lines[0] if lines else type(exc).__name__
+
+
 def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    debug = "--debug" in argv
+    argv = [a for a in argv if a != "--debug"]
     parser = build_parser()
     # key=value overrides may stand anywhere after the command, also after options
     args, extra = parser.parse_known_args(argv)
@@ -53,11 +76,32 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
+    if debug:
+        return _run(args)
+    name = f"sampo {args.command}"
+
+    def show(message, category, filename, lineno, file=None, line=None) -> None:
+        print(f"{name}: warning: {_one_line(message)}", file=sys.stderr)
+
+    with warnings.catch_warnings():
+        warnings.showwarning = show
+        try:
+            return _run(args)
+        except USER_ERRORS as exc:
+            print(f"{name}: error: {_one_line(exc)}", file=sys.stderr)
+            return 2
+        except Exception as exc:  # a bug: still one line, the traceback with --debug
+            print(
+                f"{name}: error: {type(exc).__name__}: {_one_line(exc)} "
+                "(unexpected; rerun with --debug for the traceback)",
+                file=sys.stderr,
+            )
+            return 1
+
+
+def _run(args: argparse.Namespace) -> int:
     try:
         return int(args.func(args) or 0)
-    except (ConfigError, FileNotFoundError, ValueError) as exc:
-        print(f"sampo {args.command}: error: {exc}", file=sys.stderr)
-        return 2
     except KeyboardInterrupt:
         print(f"sampo {args.command}: interrupted", file=sys.stderr)
         return 130

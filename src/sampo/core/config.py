@@ -93,7 +93,15 @@ def load_config(
     for item in overrides or []:
         if "=" not in item:
             raise ConfigError(f"override {item!r}: expected key=value")
-        layers.append((f"override {item!r}", OmegaConf.from_dotlist([item])))
+        try:
+            layer = OmegaConf.from_dotlist([item])
+        except (yaml.YAMLError, OmegaConfBaseException) as exc:
+            why = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            raise ConfigError(
+                f"override {item!r}: the value is not valid YAML ({why}; "
+                "quote it, or close its brackets)"
+            ) from None
+        layers.append((f"override {item!r}", layer))
     merged = schema
     for origin, layer in layers:
         try:

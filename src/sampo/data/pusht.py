@@ -26,6 +26,7 @@ from tqdm import tqdm
 
 from sampo.core.config import ConfigError
 from sampo.core.io import atomic_write_json
+from sampo.core.lock import dir_entries, locks_dir
 from sampo.data.actions import ActionNormalizer
 from sampo.data.meta import DatasetMeta, EpisodeRecord
 from sampo.data.pusht_policies import POLICIES, SceneState, block_centroid, make_policy
@@ -205,6 +206,7 @@ def _dist_version(name: str) -> str:
         return "unknown"
 
 
+@locks_dir("out", "sampo collect")
 def collect_pusht(
     out: str | Path, cfg: CollectConfig | None = None, progress: bool = True
 ) -> dict[str, Any]:
@@ -226,7 +228,7 @@ def collect_pusht(
             )
         if old.complete:
             return dataset_summary(EpisodeStore.open(out))
-    elif out.exists() and any(out.iterdir()):
+    elif dir_entries(out):
         raise ValueError(
             f"{out}: directory exists and is not an episode store; choose another --out"
         )
@@ -294,7 +296,7 @@ def dataset_summary(store: EpisodeStore) -> dict[str, Any]:
         "noop_action": m.noop_action,
         "noop_source": m.noop_source,
         "action_free": m.action_free,
-        "splits": {k: len(v) for k, v in m.splits.items()},
+        "splits": {k: len(store.episode_ids(k)) for k in m.splits},  # without skipped ones
         "source": m.source,
         "skipped_episodes": len(store.skipped),
     }

@@ -29,13 +29,15 @@ from pathlib import Path
 import numpy as np
 
 from sampo.core.io import atomic_write_json, file_sha256, read_json
+from sampo.data.episode_format import (
+    ARRAY_DTYPES,
+    EPISODE_ARRAYS,
+    CorruptEpisodeError,
+    expected_shape,
+    fits,
+    read_episode_json,
+)
 from sampo.data.meta import DatasetMeta, EpisodeRecord
-
-EPISODE_ARRAYS = ("frames", "actions", "rewards", "success", "state", "actions_raw")
-
-
-class CorruptEpisodeError(ValueError):
-    """An episode file is missing, truncated or inconsistent; the message names the file."""
 
 
 @dataclass
@@ -176,8 +178,16 @@ class EpisodeStore:
                 if not skip_bad:
                     raise
                 bad[rec.index] = str(exc)
+        if bad and len(bad) == len(meta.episodes):
+            first = bad[min(bad)]
+            raise CorruptEpisodeError(f"{root}: all {len(bad)} episode(s) are bad (first: {first})")
         if bad:
-            warnings.warn(f"{root}: skipped {len(bad)} bad episode(s): {sorted(bad)}", stacklevel=2)
+            first = min(bad)
+            warnings.warn(
+                f"{root}: skipped {len(bad)} bad episode(s) {sorted(bad)} "
+                f"(episode {first}: {bad[first]})",
+                stacklevel=2,
+            )
         return cls(root, meta, bad)
 
     def __len__(self) -> int:
@@ -211,28 +221,23 @@ class EpisodeStore:
     def _load(self, rec: EpisodeRecord, verify: bool = False) -> Episode:
         folder = self.root / "episodes" / rec.name
         info_path = folder / "episode.json"
-        if not info_path.exists():
-            raise CorruptEpisodeError(f"{info_path}: missing (episode {rec.index})")
-        try:
-            info = json.loads(info_path.read_text())
-            files = info["arrays"]
-        except (json.JSONDecodeError, KeyError, UnicodeDecodeError) as exc:
-            raise CorruptEpisodeError(f"{info_path}: corrupt episode description ({exc})") from exc
-        if info.get("length") != rec.length:
-            raise CorruptEpisodeError(
-                f"{info_path}: field 'length' is {info.get('length')}, meta.json says {rec.length}"
-            )
-        if "frames" not in files:
-            raise CorruptEpisodeError(f"{info_path}: field 'arrays' has no 'frames'")
+        info = read_episode_json(info_path, rec)
+        T = rec.length
+        wanted = ["frames", "actions"] if self.meta.action_dim else ["frames"]
+        absent = [n for n in wanted if n not in info["arrays"]]
+        if absent:
+            raise CorruptEpisodeError(f"{info_path}: field 'arrays' has no {absent}")
         arrays: dict[str, np.ndarray] = {}
-        for name, desc in files.items():
+        for name, desc in info["arrays"].items():
             path = folder / f"{name}.npy"
-            if not path.exists():
+            if not path.is_file():
                 raise CorruptEpisodeError(f"{path}: missing (listed in {info_path.name})")
             try:
                 arr = np.load(path, mmap_mode="r", allow_pickle=False)
-            except (ValueError, OSError, EOFError) as exc:
-                raise CorruptEpisodeError(f"{path}: unreadable or truncated ({exc})") from exc
+            except Exception as exc:  # any file numpy cannot parse (a flipped header byte can
+                # even give a SyntaxError from the header's literal) is a corrupt file
+                why = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+                raise CorruptEpisodeError(f"{path}: unreadable or truncated ({why})") from None
             if list(arr.shape) != desc["shape"] or str(arr.dtype) != desc["dtype"]:
                 raise CorruptEpisodeError(
                     f"{path}: shape/dtype {arr.shape} {arr.dtype} differ from episode.json "
@@ -240,20 +245,15 @@ class EpisodeStore:
                 )
             if verify and file_sha256(path) != desc["sha256"]:
                 raise CorruptEpisodeError(f"{path}: sha256 differs from episode.json (corrupted)")
+            want = expected_shape(name, T, self.meta)
+            if want is not None and not fits(arr.shape, want):
+                shown = ", ".join("*" if d is None else str(d) for d in want)
+                raise CorruptEpisodeError(f"{path}: shape {arr.shape}, expected ({shown})")
+            dtype = ARRAY_DTYPES.get(name)
+            if dtype is not None and arr.dtype != dtype:
+                raise CorruptEpisodeError(f"{path}: dtype {arr.dtype}, the format says {dtype}")
             arrays[name] = arr
         frames = arrays.pop("frames")
-        T = rec.length
-        if frames.shape[0] != T or tuple(frames.shape[1:]) != tuple(self.meta.image_shape):
-            raise CorruptEpisodeError(
-                f"{folder / 'frames.npy'}: shape {frames.shape}, expected "
-                f"({T}, {', '.join(map(str, self.meta.image_shape))})"
-            )
-        acts = arrays.get("actions")
-        if self.meta.action_dim and (acts is None or acts.shape != (T - 1, self.meta.action_dim)):
-            raise CorruptEpisodeError(
-                f"{folder / 'actions.npy'}: expected shape ({T - 1}, {self.meta.action_dim}), "
-                f"got {None if acts is None else acts.shape}"
-            )
         known = {k: arrays.pop(k) for k in EPISODE_ARRAYS[1:] if k in arrays}
         return Episode(
             index=rec.index,

@@ -29,7 +29,9 @@ def format_summary(s: dict) -> str:
     if "policy_share" in s:
         lines.append(f"policies       {s['policy_share']}")
     if s.get("skipped_episodes"):
-        lines.append(f"skipped        {s['skipped_episodes']} bad episode(s)")
+        lines.append(f"skipped        {s['skipped_episodes']} bad episode(s), not counted above")
+        for index, why in sorted((s.get("skipped") or {}).items()):
+            lines.append(f"  episode {index}: {why}")
     if "collect_seconds" in s:
         lines.append(f"collected in   {s['collect_seconds']:.1f} s")
     return "\n".join(lines)

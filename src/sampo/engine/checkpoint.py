@@ -17,6 +17,7 @@ files is reported and skipped by ``find_latest``.
 from __future__ import annotations
 
 import os
+import pickle
 import random
 import re
 import shutil
@@ -195,6 +196,11 @@ def verify_checkpoint(path: Path) -> str | None:
             return f"{f}: size {f.stat().st_size} != {info['size']} recorded in the manifest"
         if file_sha256(f) != info["sha256"]:
             return f"{f}: checksum does not match the manifest (corrupt)"
+    for name in ("optimizer.pt", "rng.pt"):  # what resuming unpickles: refused pickles too
+        try:
+            load_torch(path, name)
+        except (OSError, ValueError) as exc:
+            return str(exc)
     return None
 
 
@@ -237,7 +243,19 @@ def load_weights(model: nn.Module, path: Path, ema: bool = False, strict: bool =
 
 
 def load_torch(path: Path, name: str) -> Any:
+    """``torch.load`` of a checkpoint file with ``weights_only=True``; a file it refuses (an
+    object outside plain tensors and containers) or cannot read is a ValueError naming it."""
     f = Path(path) / name
     if not f.exists():
         raise FileNotFoundError(f"{f}: not found")
-    return torch.load(f, map_location="cpu", weights_only=True)
+    try:
+        return torch.load(f, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as exc:  # an object a safe load refuses: never unpickled
+        why = [x.strip() for x in str(exc).splitlines() if "WeightsUnpickler error" in x]
+        raise ValueError(
+            f"{f}: refused by torch.load(weights_only=True), it holds more than tensors and "
+            f"plain containers ({why[0] if why else 'unsafe pickle'})"
+        ) from None
+    except (RuntimeError, EOFError) as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise ValueError(f"{f}: unreadable ({first})") from None

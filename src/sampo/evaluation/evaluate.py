@@ -28,6 +28,8 @@ from typing import Any
 
 from tqdm import tqdm
 
+from sampo.core.lock import locks_dir
+from sampo.core.outdir import check_report_dir
 from sampo.evaluation.branches import counterfactual_branches, write_figures
 from sampo.evaluation.context import EvalContext, EvalOptions, resolve_device
 from sampo.evaluation.drift import DriftMetrics, drift_metric
@@ -93,6 +95,7 @@ def run_seed(
     return m
 
 
+@locks_dir("out", "sampo eval", check=check_report_dir)
 def evaluate(
     checkpoint: str | Path,
     data: str | Path,

@@ -27,7 +27,9 @@ import torch
 from tqdm import tqdm
 
 from sampo.core.io import atomic_write_bytes, atomic_write_json, read_json
+from sampo.core.lock import dir_entries, locks_dir
 from sampo.tokenizer.autoencoder import Tokenizer
+from sampo.tokenizer.frames import check_store_fits
 from sampo.tokenizer.pyramid import build_pyramid
 
 CACHE_FILE = "cache.json"
@@ -76,6 +78,7 @@ def _header(tokenizer: Tokenizer, store) -> dict[str, Any]:
     }
 
 
+@locks_dir("out", "sampo encode")
 def encode_dataset(
     tokenizer: Tokenizer,
     store,
@@ -90,6 +93,7 @@ def encode_dataset(
     """
     out = Path(out)
     tokenizer = tokenizer.eval()
+    check_store_fits(tokenizer, store)
     header = _header(tokenizer, store)
     old = out / CACHE_FILE
     if old.exists():
@@ -107,7 +111,7 @@ def encode_dataset(
             msg = f"{out}: cache built by another tokenizer or from other data; rebuilding it"
             (tqdm.write if progress else print)(msg)
             shutil.rmtree(out / "episodes", ignore_errors=True)
-    elif out.exists() and any(out.iterdir()):
+    elif dir_entries(out):
         raise ValueError(f"{out}: directory exists and is not a latent cache; choose another --out")
     atomic_write_json(out / CACHE_FILE, {**header, "complete": False})
     ids = store.episode_ids()
@@ -124,8 +128,8 @@ def encode_dataset(
                 if done.shape == (n, *shape) and done.dtype == np.float16:
                     bar.update(n)
                     continue
-            except (ValueError, OSError, EOFError):
-                pass  # unreadable: encode it again
+            except Exception:  # unreadable (whatever numpy raises): encode it again
+                pass
         latents = encode_frames(tokenizer, store.episode(i).frames, batch_size)
         buf = io.BytesIO()
         np.save(buf, latents, allow_pickle=False)
@@ -229,7 +233,7 @@ class LatentCache:
                 raise FileNotFoundError(f"{path}: latent cache file missing; rerun `sampo encode`")
             try:
                 arr = np.load(path, mmap_mode="r", allow_pickle=False)
-            except (ValueError, OSError, EOFError) as exc:
+            except Exception as exc:  # whatever numpy raises on a corrupt header
                 raise ValueError(f"{path}: corrupt latent cache file ({exc})") from None
             want = (self._lengths[index], *self.latent_shape)
             if arr.shape != want or arr.dtype != np.float16:

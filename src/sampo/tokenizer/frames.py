@@ -45,3 +45,16 @@ class FrameSource:
         if n >= len(self):
             return np.arange(len(self))
         return np.linspace(0, len(self) - 1, n).round().astype(np.int64)
+
+
+def check_store_fits(tokenizer, store) -> None:
+    """Refuse, before anything is written, a store whose frames the tokenizer cannot encode: its
+    ``image_shape`` must be the tokenizer's ``image_size`` x ``image_size`` x 3."""
+    size = int(tokenizer.cfg.image_size)
+    shape = tuple(store.meta.image_shape)
+    if shape != (size, size, 3):
+        raise ValueError(
+            f"{store.root / 'meta.json'}: field 'image_shape': frames are {shape}, but the "
+            f"tokenizer (fingerprint {tokenizer.fingerprint()}) takes ({size}, {size}, 3); use a "
+            "tokenizer trained on frames of this size"
+        )

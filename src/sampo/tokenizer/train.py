@@ -40,6 +40,8 @@ from tqdm import tqdm
 
 from sampo.core.config import ConfigError
 from sampo.core.io import atomic_write_json, read_json
+from sampo.core.lock import locks_dir
+from sampo.core.outdir import check_run_dir
 from sampo.engine import checkpoint as ckpt
 from sampo.engine.config import TrainConfig
 from sampo.engine.logger import RunLogger
@@ -316,6 +318,7 @@ def _finished_run(out: Path, cfg: TokenizerTrainConfig, data_fp: str) -> dict[st
 
 
 # ---------------------------------------------------------------------------------- training
+@locks_dir("out_dir", "sampo train-tokenizer", check=check_run_dir)
 def train_tokenizer(
     data_dir: str | Path,
     out_dir: str | Path,

@@ -21,12 +21,15 @@ from typing import Any
 import torch
 
 from sampo.core.config import ConfigError, load_config, read_preset
+from sampo.core.lock import locks_dir
+from sampo.core.outdir import check_run_dir
 from sampo.data.state import StateNormalizer
 from sampo.data.store import EpisodeStore
 from sampo.data.windows import WindowDataset
 from sampo.engine.config import TrainConfig
 from sampo.engine.state import StepState, TrainResult
 from sampo.engine.trainer import Trainer
+from sampo.tokenizer.frames import check_store_fits
 from sampo.tokenizer.pyramid import build_pyramid
 from sampo.world.config import WorldModelConfig
 from sampo.world.self_forcing import RolloutScheduleConfig, omega_weights, rollout_state
@@ -178,6 +181,7 @@ def make_loss_fn(tokenizer, scales: list[int], state_norm: StateNormalizer | Non
     return loss_fn
 
 
+@locks_dir("out", "sampo train", check=check_run_dir)
 def train_world_model(
     data: str | Path,
     out: str | Path,
@@ -195,6 +199,7 @@ def train_world_model(
     cfg = cfg or WorldTrainConfig()
     store = EpisodeStore.open(data)
     tok = _load_tokenizer(tokenizer)
+    check_store_fits(tok, store)
     latents = _open_cache(cache, tok, store)
     cfg = replace(cfg, model=fit_model_config(cfg.model, tok, store))
     cfg.validate()

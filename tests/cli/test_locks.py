@@ -1,0 +1,94 @@
+"""Two writers, one directory: every command that writes a run or dataset directory locks it
+(issue 10, hardening 1). Another real process holds the lock; each entry point refuses at once,
+naming the holder's PID, and writes nothing."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import pytest
+
+from sampo.core.lock import LOCK_FILE, DirectoryLockedError
+from tests.helpers.lock_holder import SRC, Holder
+from tests.helpers.tiny_world import save_checkpoint, tiny_tokenizer, write_square_store
+
+
+@pytest.fixture(scope="module")
+def world(tmp_path_factory):
+    root = tmp_path_factory.mktemp("locks")
+    data = write_square_store(root / "data", episodes=4, length=12)
+    tok = root / "tok"
+    tiny_tokenizer().save_pretrained(tok)
+    return {"data": data, "tok": tok, "model": save_checkpoint(root / "model")}
+
+
+def _collect(w, out):
+    from sampo.data.pusht import CollectConfig, collect_pusht
+
+    collect_pusht(out, CollectConfig(episodes=1, steps=2, workers=0), progress=False)
+
+
+def _train_tokenizer(w, out):
+    from sampo.tokenizer.train import train_tokenizer
+
+    train_tokenizer(w["data"], out, progress=False)
+
+
+def _encode(w, out):
+    from sampo.data.store import EpisodeStore
+    from sampo.tokenizer.autoencoder import Tokenizer
+    from sampo.tokenizer.cache import encode_dataset
+
+    encode_dataset(Tokenizer.from_pretrained(w["tok"]), EpisodeStore.open(w["data"]), out)
+
+
+def _train(w, out):
+    from sampo.world.train import train_world_model
+
+    train_world_model(w["data"], out, w["tok"])
+
+
+def _evaluate(w, out):
+    from sampo.evaluation.evaluate import evaluate
+
+    evaluate(w["model"], w["data"], "pusht", out)
+
+
+def _quickstart(w, out):
+    from sampo.apps.quickstart import quickstart
+
+    quickstart(out, episodes=1, progress=False)
+
+
+@pytest.mark.parametrize(
+    "entry", [_collect, _train_tokenizer, _encode, _train, _evaluate, _quickstart]
+)
+def test_every_writer_refuses_a_directory_another_process_holds(world, tmp_path, entry):
+    out = tmp_path / "out"
+    holder = Holder(out)
+    try:
+        with pytest.raises(DirectoryLockedError, match=f"PID {holder.pid}"):
+            entry(world, out)
+        assert sorted(p.name for p in out.iterdir()) == [LOCK_FILE]  # nothing written
+    finally:
+        holder.release()
+
+
+def test_the_command_line_gives_one_line_and_exit_code_2(world, tmp_path):
+    out = tmp_path / "run"
+    holder = Holder(out)
+    env = {**os.environ, "PYTHONPATH": f"{SRC}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"}
+    cmd = [sys.executable, "-m", "sampo.cli", "train-tokenizer", "--data", str(world["data"])]
+    try:
+        proc = subprocess.run(
+            [*cmd, "--out", str(out), "steps=2"], capture_output=True, text=True, env=env
+        )
+    finally:
+        holder.release()
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("sampo train-tokenizer: error: ")
+    assert f"PID {holder.pid}" in lines[0] and str(out) in lines[0]
+    assert not out.exists()  # the holder created it, and nothing else was written there
