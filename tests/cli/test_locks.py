@@ -24,6 +24,12 @@ def world(tmp_path_factory):
     return {"data": data, "tok": tok, "model": save_checkpoint(root / "model")}
 
 
+def _import(w, out):
+    from sampo.data.importers import import_dataset
+
+    import_dataset("video", w["data"], out, progress=False)
+
+
 def _collect(w, out):
     from sampo.data.pusht import CollectConfig, collect_pusht
 
@@ -63,7 +69,7 @@ def _quickstart(w, out):
 
 
 @pytest.mark.parametrize(
-    "entry", [_collect, _train_tokenizer, _encode, _train, _evaluate, _quickstart]
+    "entry", [_collect, _import, _train_tokenizer, _encode, _train, _evaluate, _quickstart]
 )
 def test_every_writer_refuses_a_directory_another_process_holds(world, tmp_path, entry):
     out = tmp_path / "out"

@@ -10,6 +10,7 @@ import importlib
 from pathlib import Path
 from typing import Any
 
+from sampo.core.lock import locks_dir
 from sampo.data.importers.base import Importer, ImportOptions, run_import
 
 # format name -> (module, class, one-line description)
@@ -30,6 +31,7 @@ def get_importer(fmt: str, src: str | Path, opts: ImportOptions) -> Importer:
     return getattr(importlib.import_module(f"sampo.data.importers.{module}"), cls)(src, opts)
 
 
+@locks_dir("out", "sampo import")
 def import_dataset(
     fmt: str, src: str | Path, out: str | Path, opts: ImportOptions | None = None, progress=True
 ) -> dict[str, Any]:

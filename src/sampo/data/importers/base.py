@@ -29,6 +29,7 @@ import numpy as np
 from tqdm import tqdm
 
 from sampo.core.io import atomic_write_json
+from sampo.core.lock import dir_entries
 from sampo.data.importers.finalize import finalize_import
 from sampo.data.importers.media import resize_frame
 from sampo.data.importers.write import write_source_episode
@@ -185,7 +186,7 @@ def run_import(importer: Importer, out: str | Path, progress: bool = True) -> di
             )
         if old.complete:
             return dataset_summary(EpisodeStore.open(out))
-    elif out.exists() and any(out.iterdir()):
+    elif dir_entries(out):
         raise ValueError(
             f"{out}: directory exists and is not an episode store; choose another --out"
         )

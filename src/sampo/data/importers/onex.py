@@ -32,6 +32,7 @@ import numpy as np
 from tqdm import tqdm
 
 from sampo.core.io import atomic_write_json, read_json
+from sampo.core.lock import dir_entries
 from sampo.data.importers.base import (
     EpisodeRef,
     Importer,
@@ -247,7 +248,7 @@ class OneXImporter(Importer):
                 raise ValueError(f"{head}: imported with other settings; choose another --out")
             if old.get("complete"):
                 return old
-        elif out.exists() and any(out.iterdir()):
+        elif dir_entries(out):
             raise ValueError(f"{out}: directory exists and is not a 1X token import")
         if self.variant == "tokens-v1.1":
             tokens, seg, actions, labels = self._v11()
