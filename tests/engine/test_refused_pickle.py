@@ -10,6 +10,7 @@ import os
 import pytest
 import torch
 
+from sampo.core.io import file_sha256
 from sampo.engine import Trainer
 from sampo.engine import checkpoint as ckpt
 from tests.engine.train_toy import RegressionData, make_model, noisy_loss, resumable_config
@@ -34,7 +35,7 @@ def _plant(step_dir, name: str, obj) -> None:
     manifest = json.loads((step_dir / ckpt.MANIFEST).read_text())
     manifest["files"][name] = {
         "size": (step_dir / name).stat().st_size,
-        "sha256": ckpt._sha256(step_dir / name),
+        "sha256": file_sha256(step_dir / name),
     }
     (step_dir / ckpt.MANIFEST).write_text(json.dumps(manifest))
 
