@@ -19,15 +19,17 @@ TINY_PRESET = {
             "head_channels": 4,
             "norm_groups": 4,
         },  # fmt: skip
-        "steps": 6,
-        "batch_size": 4,
-        "eval_every": 0,
+        "train": {
+            "steps": 6,
+            "batch_size": 4,
+            "eval_every": 0,
+            "precision": "fp32",
+            "num_threads": 1,
+            "tensorboard": False,
+        },
         "stats_frames": 32,
         "eval_frames": 16,
-        "bf16": False,
         "lpips_weight": 0.0,
-        "num_threads": 1,
-        "tensorboard": False,
     },  # fmt: skip
     "encode": {"batch_size": 64},
     "model": {

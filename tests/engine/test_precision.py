@@ -37,7 +37,7 @@ def test_autocast_runs_matmuls_in_bf16_and_fp32_is_untouched():
 
 @pytest.mark.skipif(not _cpu_has_bf16_units(), reason="CPU without AMX / AVX512-BF16")
 def test_bf16_training_learns_like_fp32(tmp_path):
-    from sampo.engine import Trainer
+    from sampo.engine import LossFunction, Trainer
     from tests.engine.train_toy import (
         RegressionData,
         fast_config,
@@ -49,7 +49,9 @@ def test_bf16_training_learns_like_fp32(tmp_path):
     finals = {}
     for prec in ("bf16", "fp32"):
         cfg = fast_config(steps=60, precision=prec, lr=0.1, grad_clip=0.0)
-        result = Trainer(make_model(), mse_loss, RegressionData(64), tmp_path / prec, cfg).fit()
+        result = Trainer(
+            LossFunction(make_model(), mse_loss), RegressionData(64), tmp_path / prec, cfg
+        ).fit()
         assert result.precision == prec
         losses = train_losses(tmp_path / prec)
         assert losses[60] < 0.05 * losses[1]

@@ -16,7 +16,7 @@ import pytest
 import torch
 
 from sampo.core.media import save_video
-from sampo.engine import NonFiniteLossError, Trainer
+from sampo.engine import LossFunction, NonFiniteLossError, Trainer
 from sampo.engine import checkpoint as ckpt
 from sampo.engine.logger import read_log
 from sampo.engine.optim import lr_factor
@@ -38,7 +38,7 @@ def test_it_learns_and_writes_the_run_directory(tmp_path):
     cfg = fast_config(steps=150, lr=0.2, grad_clip=0.0, weight_decay=0.0, tensorboard=True)
     cfg.log_every = 10
     model = make_model()
-    result = Trainer(model, mse_loss, RegressionData(64), tmp_path, cfg).fit()
+    result = Trainer(LossFunction(model, mse_loss), RegressionData(64), tmp_path, cfg).fit()
     assert result.status == "completed" and result.step == 150
     assert torch.allclose(model.weight.detach()[0], TRUE_W, atol=0.03)
     losses = train_losses(tmp_path)
@@ -55,7 +55,7 @@ def test_it_learns_and_writes_the_run_directory(tmp_path):
 
 def test_learning_rate_follows_warmup_and_cosine(tmp_path):
     cfg = fast_config(steps=20, warmup_steps=5, lr=0.01, min_lr_ratio=0.1)
-    Trainer(make_model(), mse_loss, RegressionData(), tmp_path, cfg).fit()
+    Trainer(LossFunction(make_model(), mse_loss), RegressionData(), tmp_path, cfg).fit()
     lrs = [r["lr"] for r in read_log(tmp_path, kind="train")]
     assert lrs == pytest.approx([0.01 * lr_factor(i, 5, 20, 0.1) for i in range(20)])
 
@@ -68,7 +68,13 @@ def test_loss_fn_receives_the_schedule_of_each_step(tmp_path):
         return mse_loss(model, batch, state)
 
     cfg = fast_config(steps=8, grad_accum=2, seed=11, log_every=4)
-    Trainer(make_model(), loss_fn, RegressionData(), tmp_path, cfg, schedule_fn=toy_schedule).fit()
+    Trainer(
+        LossFunction(make_model(), loss_fn),
+        RegressionData(),
+        tmp_path,
+        cfg,
+        schedule_fn=toy_schedule,
+    ).fit()
     assert [(s, m) for s, m, _ in seen] == [(s, m) for s in range(8) for m in range(2)]
     for step, _, sched in seen:
         assert sched == toy_schedule(step)
@@ -79,7 +85,9 @@ def test_loss_fn_receives_the_schedule_of_each_step(tmp_path):
 
 def test_resumed_run_reproduces_the_uninterrupted_losses_exactly(tmp_path):
     data = RegressionData()
-    ref = Trainer(make_model(), noisy_loss, data, tmp_path / "ref", resumable_config()).fit()
+    ref = Trainer(
+        LossFunction(make_model(), noisy_loss), data, tmp_path / "ref", resumable_config()
+    ).fit()
     ref_losses = train_losses(tmp_path / "ref")
 
     def stop_at_5(trainer, step, record):
@@ -88,7 +96,7 @@ def test_resumed_run_reproduces_the_uninterrupted_losses_exactly(tmp_path):
 
     run = tmp_path / "run"
     cfg = resumable_config(ckpt_every=4)
-    first = Trainer(make_model(), noisy_loss, data, run, cfg, on_step=stop_at_5).fit()
+    first = Trainer(LossFunction(make_model(), noisy_loss), data, run, cfg, on_step=stop_at_5).fit()
     assert first.status == "interrupted" and first.step == 5
     assert [p.name for p in ckpt.list_checkpoints(run / "checkpoints")] == [
         "step_0000004",
@@ -98,7 +106,7 @@ def test_resumed_run_reproduces_the_uninterrupted_losses_exactly(tmp_path):
     torch.manual_seed(999)
     np.random.seed(999)
     model = make_model(seed=7)
-    second = Trainer(model, noisy_loss, data, run, cfg).fit()
+    second = Trainer(LossFunction(model, noisy_loss), data, run, cfg).fit()
     assert second.status == "completed" and second.resumed_from.endswith("step_0000005")
     losses = train_losses(run)
     assert sorted(losses) == list(range(1, 13))  # one record per step, none duplicated
@@ -115,7 +123,9 @@ def test_resumed_run_reproduces_the_uninterrupted_losses_exactly(tmp_path):
 
 def test_auto_resume_skips_a_corrupt_newest_checkpoint(tmp_path):
     data = RegressionData()
-    Trainer(make_model(), noisy_loss, data, tmp_path / "ref", resumable_config()).fit()
+    Trainer(
+        LossFunction(make_model(), noisy_loss), data, tmp_path / "ref", resumable_config()
+    ).fit()
 
     def stop_at_8(trainer, step, record):
         if step == 8:
@@ -123,11 +133,11 @@ def test_auto_resume_skips_a_corrupt_newest_checkpoint(tmp_path):
 
     run = tmp_path / "run"
     cfg = resumable_config(ckpt_every=4)
-    Trainer(make_model(), noisy_loss, data, run, cfg, on_step=stop_at_8).fit()
+    Trainer(LossFunction(make_model(), noisy_loss), data, run, cfg, on_step=stop_at_8).fit()
     newest = run / "checkpoints" / "step_0000008" / "optimizer.pt"
     newest.write_bytes(newest.read_bytes()[:-7])  # a torn write
     with pytest.warns(RuntimeWarning, match="skipping checkpoint .*step_0000008"):
-        result = Trainer(make_model(), noisy_loss, data, run, cfg).fit()
+        result = Trainer(LossFunction(make_model(), noisy_loss), data, run, cfg).fit()
     assert result.resumed_from.endswith("step_0000004")
     # the log records of steps 5..8 written before the interruption were replaced, not doubled
     assert [r["step"] for r in read_log(run, kind="train")] == list(range(1, 13))
@@ -136,20 +146,24 @@ def test_auto_resume_skips_a_corrupt_newest_checkpoint(tmp_path):
 
 def test_a_finished_run_is_not_retrained_but_can_be_extended(tmp_path):
     data = RegressionData()
-    Trainer(make_model(), mse_loss, data, tmp_path, fast_config(steps=6)).fit()
+    Trainer(LossFunction(make_model(), mse_loss), data, tmp_path, fast_config(steps=6)).fit()
     log_before = (tmp_path / "log.jsonl").read_text()
-    again = Trainer(make_model(), mse_loss, data, tmp_path, fast_config(steps=6)).fit()
+    again = Trainer(
+        LossFunction(make_model(), mse_loss), data, tmp_path, fast_config(steps=6)
+    ).fit()
     assert again.status == "completed" and again.step == 6
     assert (tmp_path / "log.jsonl").read_text() == log_before
     with pytest.warns(RuntimeWarning, match="train.steps"):
-        longer = Trainer(make_model(), mse_loss, data, tmp_path, fast_config(steps=9)).fit()
+        longer = Trainer(
+            LossFunction(make_model(), mse_loss), data, tmp_path, fast_config(steps=9)
+        ).fit()
     assert longer.step == 9 and longer.resumed_from.endswith("final")
     assert sorted(train_losses(tmp_path)) == list(range(1, 10))
 
 
 def test_time_budget_stops_like_a_signal(tmp_path):
     cfg = fast_config(steps=1000, max_minutes=1e-9)
-    result = Trainer(make_model(), mse_loss, RegressionData(), tmp_path, cfg).fit()
+    result = Trainer(LossFunction(make_model(), mse_loss), RegressionData(), tmp_path, cfg).fit()
     assert result.status == "interrupted" and result.stop_reason == "time budget"
     assert result.step == 1
     assert ckpt.verify_checkpoint(tmp_path / "checkpoints" / "step_0000001") is None
@@ -167,7 +181,7 @@ def test_schedule_time_budget_completes_the_lr_decay_within_the_budget(tmp_path)
     def trainer(run, **kw):
         cfg = fast_config(steps=3000, warmup_steps=300, lr=0.01, min_lr_ratio=0.1,
                           time_budget_minutes=0.5)  # fmt: skip
-        tr = Trainer(make_model(), one_second_steps, RegressionData(), run, cfg, **kw)
+        tr = Trainer(LossFunction(make_model(), one_second_steps), RegressionData(), run, cfg, **kw)
         tr.clock = lambda: now[0]
         return tr
 
@@ -193,10 +207,15 @@ def test_schedule_time_budget_completes_the_lr_decay_within_the_budget(tmp_path)
 
 
 def test_resume_none_refuses_to_overwrite_a_run(tmp_path):
-    Trainer(make_model(), mse_loss, RegressionData(), tmp_path, fast_config(steps=2)).fit()
+    Trainer(
+        LossFunction(make_model(), mse_loss), RegressionData(), tmp_path, fast_config(steps=2)
+    ).fit()
     with pytest.raises(ValueError, match="already holds checkpoints"):
         Trainer(
-            make_model(), mse_loss, RegressionData(), tmp_path, fast_config(resume="none")
+            LossFunction(make_model(), mse_loss),
+            RegressionData(),
+            tmp_path,
+            fast_config(resume="none"),
         ).fit()
 
 
@@ -207,7 +226,11 @@ def test_sigterm_stops_at_the_step_boundary_with_a_checkpoint(tmp_path):
 
     previous = signal.getsignal(signal.SIGTERM)
     result = Trainer(
-        make_model(), mse_loss, RegressionData(), tmp_path, fast_config(), on_step=hook
+        LossFunction(make_model(), mse_loss),
+        RegressionData(),
+        tmp_path,
+        fast_config(),
+        on_step=hook,
     ).fit()
     assert result.status == "interrupted" and result.step == 3
     assert ckpt.find_latest(ckpt.list_checkpoints(tmp_path / "checkpoints")).name == "step_0000003"
@@ -235,7 +258,11 @@ def test_isolated_nonfinite_step_is_skipped_and_the_run_goes_on(tmp_path):
     hook = lambda tr, step, rec: snapshots.__setitem__(step, weights(tr.model))  # noqa: E731
     with pytest.warns(RuntimeWarning, match="non-finite"):
         result = Trainer(
-            model, _nan_at(bad_calls={4}), RegressionData(), tmp_path, cfg, on_step=hook
+            LossFunction(model, _nan_at(bad_calls={4})),
+            RegressionData(),
+            tmp_path,
+            cfg,
+            on_step=hook,
         ).fit()
     assert result.status == "completed" and result.step == 10 and result.nonfinite_skipped == 1
     assert all(torch.isfinite(p).all() for p in model.parameters())
@@ -249,7 +276,11 @@ def test_repeated_nonfinite_losses_stop_the_run_and_keep_the_last_good_checkpoin
     cfg = fast_config(steps=20, ckpt_every=3, max_nonfinite=3)
     hook = lambda tr, step, rec: snapshots.__setitem__(step, weights(tr.model))  # noqa: E731
     trainer = Trainer(
-        model, _nan_at(bad_steps=set(range(7, 100))), RegressionData(), tmp_path, cfg, on_step=hook
+        LossFunction(model, _nan_at(bad_steps=set(range(7, 100)))),
+        RegressionData(),
+        tmp_path,
+        cfg,
+        on_step=hook,
     )
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -272,9 +303,11 @@ def test_repeated_nonfinite_losses_stop_the_run_and_keep_the_last_good_checkpoin
 def test_gradient_accumulation_equals_the_larger_batch(tmp_path):
     big, small = make_model(), make_model()
     data = RegressionData(64)
-    Trainer(big, mse_loss, data, tmp_path / "a", fast_config(steps=6, batch_size=8)).fit()
+    Trainer(
+        LossFunction(big, mse_loss), data, tmp_path / "a", fast_config(steps=6, batch_size=8)
+    ).fit()
     cfg = fast_config(steps=6, batch_size=4, grad_accum=2)
-    Trainer(small, mse_loss, data, tmp_path / "b", cfg).fit()
+    Trainer(LossFunction(small, mse_loss), data, tmp_path / "b", cfg).fit()
     for a, b in zip(big.parameters(), small.parameters()):
         assert torch.allclose(a, b, atol=1e-6)
 
@@ -290,7 +323,12 @@ def test_ema_weights_follow_the_recurrence_and_are_what_evaluation_sees(tmp_path
 
     cfg = fast_config(steps=6, ema_decay=0.8)
     trainer = Trainer(
-        make_model(), mse_loss, RegressionData(), tmp_path, cfg, eval_fn=eval_fn, on_step=hook
+        LossFunction(make_model(), mse_loss),
+        RegressionData(),
+        tmp_path,
+        cfg,
+        eval_fn=eval_fn,
+        on_step=hook,
     )
     result = trainer.fit()
     ema = {k: v.clone() for k, v in trajectory[0].items()}
@@ -305,7 +343,7 @@ def test_ema_weights_follow_the_recurrence_and_are_what_evaluation_sees(tmp_path
 
 def test_evaluation_and_sampling_do_not_disturb_training(tmp_path):
     data = RegressionData()
-    Trainer(make_model(), noisy_loss, data, tmp_path / "plain", fast_config()).fit()
+    Trainer(LossFunction(make_model(), noisy_loss), data, tmp_path / "plain", fast_config()).fit()
 
     def eval_fn(model, step):
         return {"noise": float(torch.randn(()).item() + np.random.rand())}  # consumes the RNGs
@@ -316,7 +354,9 @@ def test_evaluation_and_sampling_do_not_disturb_training(tmp_path):
 
     cfg = fast_config(eval_every=3, sample_every=4)
     run = tmp_path / "hooks"
-    Trainer(make_model(), noisy_loss, data, run, cfg, eval_fn=eval_fn, sample_fn=sample_fn).fit()
+    Trainer(
+        LossFunction(make_model(), noisy_loss), data, run, cfg, eval_fn=eval_fn, sample_fn=sample_fn
+    ).fit()
     assert train_losses(run) == train_losses(tmp_path / "plain")
     assert [r["step"] for r in read_log(run, kind="eval")] == [3, 6, 9, 12]
     videos = sorted(p.relative_to(run).as_posix() for p in (run / "samples").rglob("rollout.*"))
@@ -326,7 +366,12 @@ def test_evaluation_and_sampling_do_not_disturb_training(tmp_path):
 def test_sigint_writes_a_checkpoint_and_the_resumed_run_is_exact(tmp_path):
     steps = 40
     data = RegressionData()
-    Trainer(make_model(), noisy_loss, data, tmp_path / "ref", resumable_config(steps=steps)).fit()
+    Trainer(
+        LossFunction(make_model(), noisy_loss),
+        data,
+        tmp_path / "ref",
+        resumable_config(steps=steps),
+    ).fit()
     run = tmp_path / "run"
     root = Path(__file__).resolve().parents[2]
     child = subprocess.Popen(
@@ -352,6 +397,8 @@ def test_sigint_writes_a_checkpoint_and_the_resumed_run_is_exact(tmp_path):
     assert summary["status"] == "interrupted" and 3 <= summary["step"] < steps
     saved = ckpt.list_checkpoints(run / "checkpoints")
     assert [p.name for p in saved] == [ckpt.step_dir_name(summary["step"])]
-    result = Trainer(make_model(seed=3), noisy_loss, data, run, resumable_config(steps=steps)).fit()
+    result = Trainer(
+        LossFunction(make_model(seed=3), noisy_loss), data, run, resumable_config(steps=steps)
+    ).fit()
     assert result.status == "completed"
     assert train_losses(run) == train_losses(tmp_path / "ref")

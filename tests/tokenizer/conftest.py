@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from sampo.core.config import load_config
-from sampo.tokenizer.config import TokenizerConfig, TokenizerTrainConfig
+from sampo.tokenizer.config import TokenizerConfig, TokenizerTrainConfig, load_tokenizer_config
 
 # A tokenizer small enough to train in seconds on a CPU (same structure as the default one).
 TINY_MODEL = [
@@ -25,16 +25,16 @@ def tiny_model_config(**kw) -> TokenizerConfig:
 
 def tiny_train_config(*overrides: str) -> TokenizerTrainConfig:
     base = [
-        "batch_size=8",
-        "eval_every=0",
-        "bf16=false",
+        "train.batch_size=8",
+        "train.eval_every=0",
+        "train.precision=fp32",
         "stats_frames=64",
         "eval_frames=32",
-        "num_threads=1",
-        "tensorboard=false",
+        "train.num_threads=1",
+        "train.tensorboard=false",
         "lpips_weight=0",
     ]
-    return load_config(TokenizerTrainConfig, overrides=[*TINY_MODEL, *base, *overrides])
+    return load_tokenizer_config(None, [*TINY_MODEL, *base, *overrides])
 
 
 @pytest.fixture(scope="session")

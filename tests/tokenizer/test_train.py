@@ -10,15 +10,16 @@ import shutil
 import numpy as np
 import pytest
 import torch
+import yaml
 
 from sampo.cli import main
-from sampo.core.config import load_config
+from sampo.core.config import ConfigError, load_config
 from sampo.engine import checkpoint as ckpt
 from sampo.engine.logger import read_log
 from sampo.engine.optim import build_scheduler
 from sampo.metrics.frames import psnr
 from sampo.tokenizer.autoencoder import Tokenizer, to_uint8
-from sampo.tokenizer.config import TokenizerTrainConfig
+from sampo.tokenizer.config import MOVED, TokenizerTrainConfig, load_tokenizer_config
 from sampo.tokenizer.train import TrainingInterrupted, train_config, train_tokenizer
 
 from .conftest import tiny_train_config
@@ -77,8 +78,8 @@ def few_frames_store(pusht_store, tmp_path_factory):
 def overfit_run(few_frames_store, tmp_path_factory):
     out = tmp_path_factory.mktemp("overfit") / "run"
     cfg = tiny_train_config(
-        "steps=500", "lr=3e-3", "batch_size=8", "checkpoint_every=0", "log_every=1",
-        "foreground_weight=20",
+        "train.steps=500", "train.lr=3e-3", "train.batch_size=8", "train.ckpt_every=0",
+        "train.log_every=1", "foreground_weight=20",
     )  # fmt: skip
     metrics = train_tokenizer(few_frames_store.root, out, cfg, progress=False)
     return out, metrics
@@ -135,13 +136,13 @@ def test_metrics_and_log_are_written(overfit_run, few_frames_store):
     # the tokenizer section of config.yaml reads back as the run's config (a preset)
     again = load_config(TokenizerTrainConfig, preset=str(out / "config.yaml"), section="tokenizer")
     assert again == tiny_train_config(
-        "steps=500", "lr=3e-3", "batch_size=8", "checkpoint_every=0", "log_every=1",
-        "foreground_weight=20",
+        "train.steps=500", "train.lr=3e-3", "train.batch_size=8", "train.ckpt_every=0",
+        "train.log_every=1", "foreground_weight=20",
     )  # fmt: skip
 
 
 def test_resume_after_a_crash_and_a_stop_gives_the_same_tokenizer(pusht_store, tmp_path):
-    cfg = tiny_train_config("steps=8", "checkpoint_every=4", "batch_size=4")
+    cfg = tiny_train_config("train.steps=8", "train.ckpt_every=4", "train.batch_size=4")
     whole = train_tokenizer(pusht_store.root, tmp_path / "whole", cfg, progress=False)
     run = tmp_path / "split"
 
@@ -169,13 +170,15 @@ def test_resume_after_a_crash_and_a_stop_gives_the_same_tokenizer(pusht_store, t
 
 
 def test_another_config_in_the_same_run_directory_is_refused(pusht_store, tmp_path):
-    cfg = tiny_train_config("steps=2", "checkpoint_every=1", "batch_size=2")
+    cfg = tiny_train_config("train.steps=2", "train.ckpt_every=1", "train.batch_size=2")
     train_tokenizer(pusht_store.root, tmp_path / "run", cfg, progress=False)
-    with pytest.raises(ValueError, match=r"another config \(checkpoint_every: 1 -> 1000; steps"):
+    with pytest.raises(
+        ValueError, match=r"another config \(train.ckpt_every: 1 -> 1000; train.steps: 2 -> 3\)"
+    ):
         train_tokenizer(
             pusht_store.root,
             tmp_path / "run",
-            tiny_train_config("steps=3", "batch_size=2"),
+            tiny_train_config("train.steps=3", "train.batch_size=2"),
             progress=False,
         )
     old = tmp_path / "old" / "checkpoints"  # a run of the loop before the engine
@@ -186,7 +189,9 @@ def test_another_config_in_the_same_run_directory_is_refused(pusht_store, tmp_pa
 
 
 def test_time_budget_completes_the_schedule_early(pusht_store, tmp_path):
-    cfg = tiny_train_config("steps=100000", "batch_size=2", "time_budget_minutes=0.01")
+    cfg = tiny_train_config(
+        "train.steps=100000", "train.batch_size=2", "train.time_budget_minutes=0.01"
+    )
     m = train_tokenizer(pusht_store.root, tmp_path / "run", cfg, progress=False)
     assert m["time_budget_bound"] and m["steps"] < 100000
     assert read_log(tmp_path / "run", kind="train")[-1]["progress"] == 1.0  # the LR decay is done
@@ -194,9 +199,11 @@ def test_time_budget_completes_the_schedule_early(pusht_store, tmp_path):
 
 
 def test_one_cycle_schedule():
-    cfg = load_config(TokenizerTrainConfig, overrides=["steps=1000", "lr=1e-3", "warmup_frac=0.1"])
+    cfg = load_tokenizer_config(
+        None, ["train.steps=1000", "train.lr=1e-3", "train.warmup_frac=0.1"]
+    )
     train = train_config(cfg)
-    assert (train.betas, train.warmup_steps, train.min_lr_ratio) == ([0.9, 0.99], 100, 0.01)
+    assert (train.betas, train.warmup_updates, train.min_lr_ratio) == ([0.9, 0.99], 100, 0.01)
     opt = torch.optim.AdamW([torch.nn.Parameter(torch.zeros(1))], lr=train.lr)
     schedule = build_scheduler(opt, train)  # what the engine steps
     lrs = []
@@ -218,14 +225,17 @@ def test_missing_lpips_weights_turn_the_term_off_with_a_note(
         raise FileNotFoundError("lpips_alex.safetensors: weights not installed")
 
     monkeypatch.setattr(lp, "get_lpips_model", missing)
-    cfg = tiny_train_config("steps=2", "batch_size=2", "lpips_weight=0.5")
+    cfg = tiny_train_config("train.steps=2", "train.batch_size=2", "lpips_weight=0.5")
     m = train_tokenizer(pusht_store.root, tmp_path / "run", cfg, progress=False)
     assert not m["lpips_term"] and "LPIPS term disabled" in capsys.readouterr().out
 
 
 def test_shipped_preset_loads_from_its_tokenizer_section():
-    cfg = load_config(TokenizerTrainConfig, preset="pusht-quick", section="tokenizer")
-    assert cfg.model.scales == [1, 2, 4, 8] and cfg.time_budget_minutes > 0
+    cfg = load_tokenizer_config("pusht-quick")
+    assert cfg.model.scales == [1, 2, 4, 8] and cfg.train.time_budget_minutes == 14.0
+    # the tokenizer's own defaults under the preset's train section: the one-cycle schedule
+    assert (cfg.train.steps, cfg.train.ckpt_every, cfg.train.warmup_updates) == (6000, 500, 300)
+    assert cfg.train.betas == [0.9, 0.99] and cfg.train.weight_decay == 0.0
 
 
 def test_train_tokenizer_command_line(pusht_store, tmp_path, capsys):
@@ -241,9 +251,9 @@ def test_train_tokenizer_command_line(pusht_store, tmp_path, capsys):
             "model.channels=[16,32,32]",
             "model.enc_blocks=[0,1,1]",
             "model.dec_blocks=[0,1,1]",
-            "steps=2",
-            "batch_size=2",
-            "eval_every=0",
+            "train.steps=2",
+            "train.batch_size=2",
+            "train.eval_every=0",
             "stats_frames=8",
         ]
     )
@@ -262,3 +272,39 @@ def test_train_tokenizer_command_line(pusht_store, tmp_path, capsys):
         ]
     )
     assert rc == 2 and "downsample" in capsys.readouterr().err
+
+
+def test_the_old_top_level_training_keys_are_refused_with_their_new_name(
+    pusht_store, tmp_path, capsys
+):
+    out = tmp_path / "run"
+    for old, new in (("steps=2", "train.steps=2"), ("checkpoint_every=5", "train.ckpt_every=5"),
+                     ("bf16=false", "train.precision=fp32")):  # fmt: skip
+        rc = main(["train-tokenizer", "--data", str(pusht_store.root), "--out", str(out), old])
+        err = capsys.readouterr().err
+        assert rc == 2 and new in err and len(err.strip().splitlines()) == 1, err
+    assert not out.exists()
+    preset = tmp_path / "old.yaml"
+    preset.write_text("tokenizer:\n  steps: 10\n  lr: 1.0e-3\n")
+    with pytest.raises(ConfigError, match=r"old.yaml.*'steps' is now 'train.steps'"):
+        load_tokenizer_config(str(preset))
+
+
+def test_a_run_directory_of_the_old_config_shape_is_recognised(pusht_store, tmp_path):
+    """A run written before the tokenizer's config nested ``train`` (steps, lr, bf16, ... at the
+    top of its section) is the same run as the same settings in the new shape."""
+    cfg = tiny_train_config("train.steps=2", "train.batch_size=2")
+    run = tmp_path / "run"
+    metrics = train_tokenizer(pusht_store.root, run, cfg, progress=False)
+    stored = yaml.safe_load((run / "config.yaml").read_text())
+    section = dict(stored["tokenizer"])
+    train = section.pop("train")
+    for old, new in MOVED.items():
+        value = train[new.removeprefix("train.")]
+        section[old] = value == "auto" if old == "bf16" else value
+    stored["tokenizer"] = section  # no engine-only keys (grad_accum, ema_decay, ...) either
+    (run / "config.yaml").write_text(yaml.safe_dump(stored))
+    assert train_tokenizer(pusht_store.root, run, cfg, progress=False) == metrics
+    other = tiny_train_config("train.steps=2", "train.batch_size=2", "edge_weight=1")
+    with pytest.raises(ValueError, match="edge_weight: 4.0 -> 1.0"):
+        train_tokenizer(pusht_store.root, run, other, progress=False)

@@ -53,14 +53,14 @@ def quickstart(
     from sampo.evaluation.evaluate import EvalOptions, evaluate
     from sampo.evaluation.protocols import get_protocol
     from sampo.tokenizer.cache import EncodeConfig
-    from sampo.tokenizer.config import TokenizerTrainConfig
+    from sampo.tokenizer.config import load_tokenizer_config
     from sampo.world.train import load_world_config, train_world_model
 
     out = Path(out)
     # Read every section first: a typo in the preset fails here, before any work starts.
     raw = read_preset(preset)
     collect_cfg = _collect_config(raw, episodes, seed)
-    tok_cfg = load_config(TokenizerTrainConfig, preset=preset, section="tokenizer")
+    tok_cfg = load_tokenizer_config(preset)
     enc_cfg = load_config(EncodeConfig, base=dict(raw.get("encode") or {}))
     world_cfg = load_world_config(preset)
     get_protocol(protocol)
@@ -166,12 +166,12 @@ def build_inputs(out: str | Path, preset: str = PRESET, progress: bool = True) -
     """The data, tokenizer and latent cache of the quickstart (stages 1-3) into ``out``, resumable:
     what other pipelines (``sampo reproduce table5``) share between their runs."""
     from sampo.tokenizer.cache import EncodeConfig
-    from sampo.tokenizer.config import TokenizerTrainConfig
+    from sampo.tokenizer.config import load_tokenizer_config
 
     out = Path(out)
     raw = read_preset(preset)
     collect_cfg = _collect_config(raw, None, None)
-    tok_cfg = load_config(TokenizerTrainConfig, preset=preset, section="tokenizer")
+    tok_cfg = load_tokenizer_config(preset)
     enc_cfg = load_config(EncodeConfig, base=dict(raw.get("encode") or {}))
 
     def banner(text: str) -> None:

@@ -16,14 +16,17 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="train the continuous pyramidal tokenizer on an episode store",
         description="Train the tokenizer E / D (paper section III-B) on --data into the run "
         "directory --out, with the training engine of `sampo train`: one-cycle AdamW schedule "
-        "(finished within time_budget_minutes when set), bf16 where supported, checkpoints in "
-        "OUT/checkpoints (Ctrl-C or SIGTERM writes one; rerunning the same command resumes, a "
-        "finished run returns its metrics, another config in the same --out is refused), "
+        "(finished within train.time_budget_minutes when set), bf16 where supported, "
+        "checkpoints in OUT/checkpoints (Ctrl-C or SIGTERM writes one; rerunning the same "
+        "command resumes, a finished run returns its metrics, another config in the same --out "
+        "is refused), "
         "OUT/log.jsonl and OUT/tensorboard, the frozen tokenizer in OUT/tokenizer, held-out "
         "PSNR / SSIM in OUT/metrics.json. Runs under `torchrun` / `accelerate launch`. "
         "Settings: the 'tokenizer' section of --preset (e.g. pusht-quick), then key=value "
-        "overrides (steps=2000, batch_size=32, lr=2e-3, time_budget_minutes=10, device=cpu, "
-        "num_threads=1, model.channels=[48,96,128]; see sampo/tokenizer/config.py).",
+        "overrides: the engine's train.* keys as for `sampo train` (train.steps=2000, "
+        "train.batch_size=32, train.lr=2e-3, train.time_budget_minutes=10, "
+        "train.num_threads=1), the loss weights (lpips_weight=0), device=cpu and "
+        "model.channels=[48,96,128]; see sampo/tokenizer/config.py.",
     )
     add_common(p)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -49,14 +52,11 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_train_tokenizer(args: argparse.Namespace) -> int:
-    from sampo.tokenizer.config import TokenizerTrainConfig
+    from sampo.tokenizer.config import load_tokenizer_config
     from sampo.tokenizer.train import TrainingInterrupted, train_tokenizer
 
     require(args, "data", "out")
-    section = "tokenizer" if args.preset else None
-    cfg = load_config(
-        TokenizerTrainConfig, preset=args.preset, overrides=args.overrides, section=section
-    )
+    cfg = load_tokenizer_config(args.preset, args.overrides)
     try:
         m = train_tokenizer(args.data, args.out, cfg, progress=not args.quiet)
     except TrainingInterrupted as exc:

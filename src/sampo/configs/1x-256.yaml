@@ -16,13 +16,14 @@ tokenizer:
     dec_blocks: [1, 2, 2, 3]
     head_channels: 32
     scales: [1, 2, 4, 8, 16]
-  steps: 200000
-  batch_size: 64
-  lr: 4.0e-4
-  warmup_frac: 0.01
+  train:
+    steps: 200000
+    batch_size: 64
+    lr: 4.0e-4
+    warmup_frac: 0.01
+    eval_every: 5000
+    ckpt_every: 5000
   lpips_weight: 0.1
-  eval_every: 5000
-  checkpoint_every: 5000
 encode:
   batch_size: 256
   device: cuda

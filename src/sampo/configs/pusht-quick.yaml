@@ -17,17 +17,20 @@ tokenizer:
     dec_blocks: [1, 2, 3]
     head_channels: 16
     scales: [1, 2, 4, 8]
-  steps: 6000
-  batch_size: 32
-  lr: 2.0e-3
+  # the engine's settings (sampo train's keys; the tokenizer's defaults: warm-up over 5 % of
+  # the steps, cosine to 1 % of lr, AdamW betas 0.9 / 0.99 without weight decay)
+  train:
+    steps: 6000
+    batch_size: 32
+    lr: 2.0e-3
+    time_budget_minutes: 14.0
+    eval_every: 1000
+    ckpt_every: 500
   edge_weight: 4.0
   foreground_weight: 10.0  # the agent disc is ~10 of 4096 pixels, and it is what actions move
   # no LPIPS term in the measured quickstart run (README "Results on PushT": 37.99 dB); with
   # lpips_weight=0.1 the same 14-minute budget gave 38.29 dB / SSIM 0.9940 in 16 % fewer steps
   lpips_weight: 0.0
-  time_budget_minutes: 14.0
-  eval_every: 1000
-  checkpoint_every: 500
 encode:
   batch_size: 256
 # ---- world model (sampo train): every Table V mechanism on (the full SAMPO++ row); see

@@ -12,6 +12,22 @@ included), and the run completes when that reaches 1, after ``steps`` updates or
 machine. Runs that fit in the budget are unaffected. A run under a budget depends on the speed of
 the machine, so it is not reproducible step for step; exact-resume runs use budget 0 (off).
 ``max_minutes`` is different: it interrupts one invocation (as SIGINT does); the next resumes.
+
+``warmup_frac`` (> 0) gives the warm-up as a fraction of ``steps`` (``round(warmup_frac * steps)``
+updates) instead of ``warmup_steps``, so that it scales with ``steps`` (the tokenizer's one-cycle
+schedule); set one of the two.
+
+``num_threads``: torch intra-op threads on a CPU. 0 leaves torch's default, except under a time
+budget, where the engine times a few steps at each candidate count and keeps the faster (on a
+CPU shared with other busy processes, one thread can be several times faster than two); see
+``threads``. A positive value is used as given.
+
+``distributed``: how several processes share the work, through Accelerate. ``ddp`` replicates
+the model and averages gradients during the backward pass (DistributedDataParallel); ``fsdp``
+shards parameters, gradients and optimiser state across GPUs (FSDP2, for the large presets; only
+under a multi-GPU launch). ``find_unused_parameters`` lets DDP handle steps on which some
+parameters get no gradient on some ranks (branches of the world model's loss); switch it off
+for a model whose every parameter gets a gradient on every step (slightly faster).
 """
 
 from __future__ import annotations
@@ -20,6 +36,8 @@ from dataclasses import dataclass, field
 
 from sampo.core.config import ConfigError
 from sampo.core.precision import PRECISIONS
+
+DISTRIBUTED = ("ddp", "fsdp")
 
 
 @dataclass
@@ -30,6 +48,7 @@ class TrainConfig:
     betas: list[float] = field(default_factory=lambda: [0.9, 0.999])
     weight_decay: float = 0.01  # on weight matrices; biases and norm gains are not decayed
     warmup_steps: int = 5000
+    warmup_frac: float = 0.0  # > 0: the warm-up is round(warmup_frac * steps) updates instead
     min_lr_ratio: float = 0.0  # cosine decays to lr * min_lr_ratio at `steps`
     grad_clip: float = 1.0  # max global grad norm; 0 = no clipping (the norm is still logged)
     grad_accum: int = 1  # micro-batches per optimiser step
@@ -50,6 +69,16 @@ class TrainConfig:
     cpu: bool = False  # force CPU even where a GPU is visible
     progress: bool = True  # tqdm bar on the main process
     tensorboard: bool = True
+    num_threads: int = 0  # torch CPU threads; 0: default, or the faster count under a time budget
+    distributed: str = "ddp"  # ddp | fsdp (multi-GPU): how Accelerate wraps the objective
+    find_unused_parameters: bool = True  # DDP: allow parameters without a gradient on a step
+
+    @property
+    def warmup_updates(self) -> int:
+        """Updates of linear warm-up: ``round(warmup_frac * steps)`` if set, else warmup_steps."""
+        if self.warmup_frac > 0:
+            return round(self.warmup_frac * self.steps)
+        return self.warmup_steps
 
     @property
     def ema(self) -> bool:
@@ -60,13 +89,26 @@ class TrainConfig:
         for name in positive:
             if getattr(self, name) < 1:
                 raise ConfigError(f"train.{name}: must be >= 1, got {getattr(self, name)}")
-        non_negative = ("warmup_steps", "ckpt_every", "eval_every", "sample_every", "num_workers")
+        non_negative = ("warmup_steps", "ckpt_every", "eval_every", "sample_every", "num_workers",
+                        "num_threads")  # fmt: skip
         for name in non_negative:
             if getattr(self, name) < 0:
                 raise ConfigError(f"train.{name}: must be >= 0, got {getattr(self, name)}")
         if self.warmup_steps > self.steps:
             raise ConfigError(
                 f"train.warmup_steps ({self.warmup_steps}) > train.steps ({self.steps})"
+            )
+        if not 0.0 <= self.warmup_frac < 1.0:
+            raise ConfigError(f"train.warmup_frac: must be in [0, 1), got {self.warmup_frac}")
+        if self.warmup_frac > 0 and self.warmup_steps > 0:
+            raise ConfigError(
+                f"train.warmup_steps ({self.warmup_steps}) and train.warmup_frac "
+                f"({self.warmup_frac}) are both set; set the other to 0"
+            )
+        if self.distributed not in DISTRIBUTED:
+            raise ConfigError(
+                f"train.distributed: must be one of {'|'.join(DISTRIBUTED)}, "
+                f"got {self.distributed!r}"
             )
         if not self.lr > 0:
             raise ConfigError(f"train.lr: must be > 0, got {self.lr}")

@@ -60,6 +60,6 @@ def build_scheduler(
 
     def factor(i: int) -> float:
         at = position(i) if position is not None else i
-        return lr_factor(at, cfg.warmup_steps, cfg.steps, cfg.min_lr_ratio)
+        return lr_factor(at, cfg.warmup_updates, cfg.steps, cfg.min_lr_ratio)
 
     return LambdaLR(optimizer, lr_lambda=factor)

@@ -1,4 +1,4 @@
-"""What crosses the boundary of the training engine: the step state a loss function receives,
+"""What crosses the boundary of the training engine: the step state an objective receives,
 the callback signatures, the result of a run, and the error of a run that diverged."""
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ class NonFiniteLossError(RuntimeError):
 
 @dataclass(frozen=True)
 class StepState:
-    """What ``loss_fn`` knows about the step it computes."""
+    """What the objective (``Objective.forward(batch, state)``) knows about the step it computes."""
 
     step: int  # 0-based index of this optimiser update (= updates completed before it)
     total_steps: int
@@ -38,8 +38,9 @@ class StepState:
     schedule: Any = None
 
 
-# loss_fn(model, batch, state) -> (scalar loss, {term: float or 0-dim tensor}); the batch is on
-# state.device, the forward pass under autocast. The keys must be the same on every rank.
+# loss_fn(model, batch, state) -> (scalar loss, {term: float or 0-dim tensor}): the function that
+# ``objective.LossFunction`` wraps (``Objective.forward(batch, state)`` returns the same). The
+# batch is on state.device, the forward pass under autocast; the keys are the same on every rank.
 LossFn = Callable[[nn.Module, Any, StepState], tuple[torch.Tensor, dict[str, Any]]]
 # eval_fn(model_for_eval, step) -> {metric: float}; main process, eval mode, no grad.
 EvalFn = Callable[[nn.Module, int], dict[str, float]]

@@ -1,19 +1,22 @@
 """Typed configs of the continuous pyramidal tokenizer (paper section III-B) and its training.
 
 ``TokenizerConfig`` is the architecture; it is stored with the weights by ``save_pretrained``.
-``TokenizerTrainConfig`` is one training run: it holds a ``TokenizerConfig`` under ``model`` plus
-the optimisation schedule, which runs in the generic engine (``sampo.engine``; the mapping onto
-its ``TrainConfig`` is ``sampo.tokenizer.train.train_config``). Shipped presets put both under a
-top-level ``tokenizer:`` key, so that ``load_config(TokenizerTrainConfig, preset="pusht-quick",
-section="tokenizer")`` and the same call on a combined preset file read the same keys (so does the
-``tokenizer`` section of a run's ``config.yaml``).
+``TokenizerTrainConfig`` is one training run: a ``TokenizerConfig`` under ``model``, the generic
+engine's ``TrainConfig`` under ``train`` (the same keys as the world model's ``sampo train``:
+``train.steps``, ``train.lr``, ``train.time_budget_minutes``, ...; the tokenizer's defaults are
+``default_train``), and the tokenizer's own loss weights and measurement sizes. Shipped presets
+put it under a top-level ``tokenizer:`` key; ``load_tokenizer_config(preset, overrides)`` reads
+it (so does ``load_config(..., section="tokenizer")`` on a run's ``config.yaml``) and refuses the
+keys that used to sit at the top level (``steps=``, ``lr=``, ...) with their new name.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
-from sampo.core.config import ConfigError
+from sampo.core.config import ConfigError, load_config, read_preset
+from sampo.engine.config import TrainConfig
 from sampo.tokenizer.pyramid import check_scales
 
 
@@ -77,19 +80,35 @@ class TokenizerConfig:
             raise ConfigError(f"tokenizer.scales: {exc}") from None
 
 
+def default_train() -> TrainConfig:
+    """The engine settings of a tokenizer run: one cycle of 6000 updates of 32 frames, peak lr
+    2e-3, warm-up over 5 % of the steps, cosine to 1 % of the peak, AdamW betas (0.9, 0.99)
+    without weight decay, bf16 where the hardware supports it, no EMA."""
+    return TrainConfig(
+        steps=6000,
+        batch_size=32,
+        lr=2e-3,
+        betas=[0.9, 0.99],
+        weight_decay=0.0,
+        warmup_steps=0,
+        warmup_frac=0.05,
+        min_lr_ratio=0.01,
+        grad_clip=1.0,
+        ckpt_every=1000,
+        keep_last=2,
+        log_every=50,
+        eval_every=1000,  # held-out PSNR / SSIM every this many steps (0: only at the end)
+    )
+
+
 @dataclass
 class TokenizerTrainConfig:
-    """One tokenizer training run on an episode store."""
+    """One tokenizer training run on an episode store: the architecture (``model``), the engine's
+    settings (``train``, the same keys as ``sampo train``'s), and the tokenizer's objective and
+    measurements."""
 
     model: TokenizerConfig = field(default_factory=TokenizerConfig)
-    steps: int = 6000
-    batch_size: int = 32
-    lr: float = 2e-3  # peak learning rate of the one-cycle schedule
-    warmup_frac: float = 0.05  # fraction of steps of linear warm-up, then cosine decay
-    min_lr_ratio: float = 0.01  # the cosine ends at lr * min_lr_ratio
-    betas: list[float] = field(default_factory=lambda: [0.9, 0.99])  # AdamW
-    weight_decay: float = 0.0  # AdamW, on weight matrices and kernels only
-    grad_clip: float = 1.0  # max global gradient norm (0: no clipping)
+    train: TrainConfig = field(default_factory=default_train)
     l1_weight: float = 1.0
     mse_weight: float = 1.0
     edge_weight: float = 4.0  # extra per-pixel loss weight on edges (small objects, contours)
@@ -99,55 +118,101 @@ class TokenizerTrainConfig:
     # LPIPS-alex term, used when its weights are installed (`sampo setup-metrics`), else off with
     # a note; it costs about 10 % of the steps per minute on a 2-core CPU
     lpips_weight: float = 0.1
-    bf16: bool = True  # bf16 autocast where the CPU / GPU supports it
-    eval_every: int = 1000  # held-out PSNR / SSIM every this many steps (0: only at the end)
     eval_frames: int = 512  # held-out frames used for each periodic evaluation
-    checkpoint_every: int = 1000  # steps between checkpoints (0: only when stopped and at the end)
-    keep_last: int = 2  # step checkpoints kept
-    log_every: int = 50  # steps per record of log.jsonl (means over the steps since the last one)
-    tensorboard: bool = True  # also write the logged scalars to OUT/tensorboard
-    # Wall-clock budget of the optimisation (0: none). The one-cycle schedule then advances by
-    # max(step / steps, elapsed / budget), so a slow or shared machine still completes the LR
-    # decay and stops within the budget (with fewer steps); runs that fit are unaffected.
-    # (The engine's TrainConfig.time_budget_minutes; elapsed counts periodic evaluations too.)
-    time_budget_minutes: float = 0.0
     stats_frames: int = 2048  # training frames used for the latent normalisation statistics
-    seed: int = 0
     device: str = "auto"  # auto (a GPU if there is one) | cpu | cuda | cuda:N
-    # torch intra-op threads on CPU (0: torch's default, one per core). On a CPU shared with
-    # other busy processes, 1 can be several times faster than 2: threads wait at every barrier
-    # for a sibling that the scheduler has preempted.
-    num_threads: int = 0
 
     def validate(self) -> None:
         self.model.validate()
-        if self.steps <= 0 or self.batch_size <= 0:
-            raise ConfigError("tokenizer.steps and tokenizer.batch_size must be positive")
-        if self.lr <= 0:
-            raise ConfigError(f"tokenizer.lr: must be positive, got {self.lr}")
-        if not 0 <= self.warmup_frac < 1:
-            raise ConfigError(f"tokenizer.warmup_frac: must be in [0, 1), got {self.warmup_frac}")
-        if not 0 <= self.min_lr_ratio <= 1:
-            raise ConfigError(f"tokenizer.min_lr_ratio: must be in [0, 1], got {self.min_lr_ratio}")
-        if len(self.betas) != 2 or not all(0 <= b < 1 for b in self.betas):
-            raise ConfigError(f"tokenizer.betas: need two values in [0, 1), got {list(self.betas)}")
-        for name in (
-            "l1_weight",
-            "mse_weight",
-            "edge_weight",
-            "foreground_weight",
-            "lpips_weight",
-            "weight_decay",
-        ):
+        self.train.validate()
+        for name in ("l1_weight", "mse_weight", "edge_weight", "foreground_weight", "lpips_weight"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"tokenizer.{name}: must be >= 0")
         if self.l1_weight == 0 and self.mse_weight == 0:
             raise ConfigError("tokenizer.l1_weight and mse_weight cannot both be 0")
-        if self.eval_every < 0 or self.checkpoint_every < 0 or self.time_budget_minutes < 0:
-            raise ConfigError(
-                "tokenizer.eval_every, checkpoint_every, time_budget_minutes must be >= 0"
-            )
         if self.eval_frames <= 0 or self.stats_frames <= 0:
             raise ConfigError("tokenizer.eval_frames and stats_frames must be positive")
-        if self.keep_last < 1 or self.log_every < 1:
-            raise ConfigError("tokenizer.keep_last and log_every must be >= 1")
+
+
+# Keys of the tokenizer section before it nested the engine's TrainConfig, and where they went.
+MOVED = {
+    **{
+        k: f"train.{k}"
+        for k in (
+            "steps",
+            "batch_size",
+            "lr",
+            "warmup_frac",
+            "min_lr_ratio",
+            "betas",
+            "weight_decay",
+            "grad_clip",
+            "eval_every",
+            "keep_last",
+            "log_every",
+            "tensorboard",
+            "time_budget_minutes",
+            "seed",
+            "num_threads",
+        )
+    },  # fmt: skip
+    "checkpoint_every": "train.ckpt_every",
+    "bf16": "train.precision",
+}
+
+
+def _moved_hint(key: str, value: str | None = None) -> str:
+    new = MOVED[key]
+    if key == "bf16":
+        return f"{new}=auto (bf16 where supported) or {new}=fp32"
+    return f"{new}={value}" if value is not None else new
+
+
+def check_moved_keys(section: dict[str, Any], origin: str) -> None:
+    """Refuse the old top-level training keys of a tokenizer section, naming the new key."""
+    for key in section:
+        if key in MOVED:
+            raise ConfigError(
+                f"{origin}: tokenizer key {key!r} is now {_moved_hint(key)!r} (the engine's "
+                "settings are under train.*, as for sampo train)"
+            )
+
+
+def load_tokenizer_config(
+    preset: str | None = None, overrides: list[str] | None = None
+) -> TokenizerTrainConfig:
+    """The ``tokenizer`` section of a preset, then ``key=value`` overrides (``train.steps=500``,
+    ``model.channels=[48,96,128]``, ``lpips_weight=0``); the keys that moved under ``train.``
+    are refused with the new name."""
+    if preset:
+        check_moved_keys(read_preset(preset, section="tokenizer"), f"preset {preset!r}")
+    for item in overrides or []:
+        key, _, value = item.partition("=")
+        if key in MOVED:
+            raise ConfigError(
+                f"override {item!r}: the tokenizer's training settings are under train.* now; "
+                f"use {_moved_hint(key, value)!r}"
+            )
+    return load_config(
+        TokenizerTrainConfig, preset=preset, overrides=overrides,
+        section="tokenizer" if preset else None,
+    )  # fmt: skip
+
+
+def migrate_stored(section: dict[str, Any]) -> dict[str, Any]:
+    """A ``tokenizer`` section of an older run's ``config.yaml`` in the current shape (the moved
+    keys under ``train``), so that a run of the same settings is recognised and resumed."""
+    if not any(k in MOVED for k in section):
+        return section
+    out = {k: v for k, v in section.items() if k not in MOVED}
+    train = dict(out.get("train") or {})
+    for key, new in MOVED.items():
+        if key in section:
+            value = section[key]
+            if key == "bf16":
+                value = "auto" if value else "fp32"
+            train[new.removeprefix("train.")] = value
+    if "warmup_frac" in section:
+        train.setdefault("warmup_steps", 0)
+    out["train"] = train
+    return out

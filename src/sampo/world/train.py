@@ -5,7 +5,9 @@ with their centred actions ā; their base latents f^0 come from the latent cache
 the tokenizer and the dataset (no encoder in the loop) and are encoded on the fly otherwise. The
 loss is equation (24) (:func:`sampo.world.losses.world_model_loss`), with the self-forcing values
 of the self-forcing schedule (eq. 22-23), both only on rollout-aware batches as the paper bounds
-their cost (section III-E): the history mixing with p_roll, and the truncated horizon K.
+their cost (section III-E): the history mixing with p_roll, and the truncated horizon K. It runs
+as ``WorldObjective.forward`` (the model and the frozen tokenizer in one module), which is what
+Accelerate wraps for data-parallel training.
 
 Run directory: the engine's (config.yaml, log.jsonl, checkpoints/, tensorboard/, samples/,
 metrics.json) plus ``model/``, the trained world model (``WorldModel.from_pretrained``) with the
@@ -25,6 +27,7 @@ from sampo.data.state import StateNormalizer
 from sampo.data.store import EpisodeStore
 from sampo.data.windows import WindowDataset
 from sampo.engine.config import TrainConfig
+from sampo.engine.objective import Objective
 from sampo.engine.state import StepState, TrainResult
 from sampo.engine.trainer import Trainer
 from sampo.tokenizer.pyramid import build_pyramid
@@ -154,14 +157,32 @@ def window_latents(batch: dict[str, Any], tokenizer) -> torch.Tensor:
     return f0.reshape(*frames.shape[:2], *f0.shape[1:])
 
 
-def make_loss_fn(tokenizer, scales: list[int], state_norm: StateNormalizer | None = None):
-    """loss_fn(model, batch, state) for the engine: eq. (24) on one batch of windows; the
-    proprioception head learns the stored state normalised by ``state_norm``."""
+class WorldObjective(Objective):
+    """Eq. (24) on a batch of windows, as the module the engine wraps: the trained
+    ``WorldModel`` (``model``) and the frozen tokenizer that encodes the frames of a batch without
+    cached latents. The self-forcing values of the step (eq. 22-23) come in ``state.schedule``;
+    the proprioception head learns the stored state normalised by ``state_norm``."""
 
-    def loss_fn(model: WorldModel, batch: dict[str, Any], state: StepState):
-        pyramid = build_pyramid(window_latents(batch, tokenizer), scales)
+    frozen = ("tokenizer",)
+
+    def __init__(
+        self,
+        model: WorldModel,
+        tokenizer,
+        scales: list[int],
+        state_norm: StateNormalizer | None = None,
+    ) -> None:
+        super().__init__(model)
+        self.tokenizer = tokenizer
+        self.scales = list(scales)
+        self.state_norm = state_norm
+
+    def forward(self, batch: dict[str, Any], state: StepState):
+        model: WorldModel = self.model
+        pyramid = build_pyramid(window_latents(batch, self.tokenizer), self.scales)
         ro = state.schedule
         rollout_batch = ro.enabled and ro.rollout_batch  # eq. 22-23 only on these batches
+        state_norm = self.state_norm
         q = batch.get("state") if model.cfg.proprio_dim and state_norm is not None else None
         return model.loss(
             pyramid,
@@ -174,8 +195,6 @@ def make_loss_fn(tokenizer, scales: list[int], state_norm: StateNormalizer | Non
             rollout_k=ro.horizon if rollout_batch else 0,
             omega=ro.omega if rollout_batch else None,
         )
-
-    return loss_fn
 
 
 def train_world_model(
@@ -229,8 +248,7 @@ def train_world_model(
     torch.manual_seed(cfg.train.seed)
     model = WorldModel(cfg.model)
     trainer = Trainer(
-        model,
-        make_loss_fn(tok, list(cfg.model.scales), state_norm),
+        WorldObjective(model, tok, list(cfg.model.scales), state_norm),
         dataset,
         out,
         cfg.train,
