@@ -99,3 +99,48 @@ def test_two_ranks_stay_in_sync_and_split_the_epoch(tmp_path):
     # under a time budget every rank follows rank 0's clock: same LRs, same last step
     assert [r["budget"] for r in ranks] == [["completed", 15, True]] * 2
     assert ranks[0]["budget_params"] == ranks[1]["budget_params"]
+
+
+@pytest.mark.slow
+def test_fsdp_trains_what_one_process_trains_and_resumes_exactly(tmp_path):
+    """train.distributed=fsdp through Accelerate's FSDP2 path, run on the CPU (see fsdp_worker):
+    sharded training with accumulation and EMA gives the single-process weights, a stopped and
+    resumed run is exact, and its checkpoints are plain full weights."""
+    root = Path(__file__).resolve().parents[2]
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2"]
+    cmd += ["-m", "tests.engine.fsdp_worker", str(tmp_path), str(out)]
+    path = os.pathsep.join([str(root / "src"), str(root)])
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": path}
+    proc = subprocess.run(cmd, cwd=root, env=env, capture_output=True, text=True, timeout=240)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    ranks = [json.loads((out / f"rank{r}.json").read_text()) for r in range(2)]
+    assert ranks[0]["sharded"] == [True, "FSDPLossFunction"]  # the objective, fully_shard-ed
+    assert ranks[0]["status"] == ["interrupted", 3, "completed"]
+    assert ranks[0]["ema"] == ranks[1]["ema"]
+
+    def saved(run, ema=False):
+        return ckpt.load_weights(make_model(seed=5), tmp_path / run / "final", ema=ema)
+
+    cfg = fast_config(steps=6, batch_size=8, ema_decay=0.9)
+    single = Trainer(LossFunction(make_model(), mse_loss), RegressionData(48), tmp_path / "s", cfg)
+    single.fit()
+    _close(single.model, {k: v.tolist() for k, v in saved("accum").state_dict().items()})
+    _close(single.ema.model, ranks[0]["ema"][0])
+    assert train_losses(tmp_path / "resumed") == train_losses(tmp_path / "ref")
+    for ema in (False, True):
+        a, b = saved("ref", ema).state_dict(), saved("resumed", ema).state_dict()
+        assert all(torch.equal(a[k], b[k]) for k in a)
+    assert ranks[0]["ema"][1] == ranks[0]["ema"][2]
+    assert ckpt.read_state(tmp_path / "ref" / "final")["distributed"] == "fsdp"
+    # without EMA, evaluation sees the weights gathered from the shards (the last evaluation
+    # is at the last step, so it sees the final weights)
+    final = saved("plain").requires_grad_(False)
+    assert ranks[0]["eval"] == {"w0": pytest.approx(float(final.weight[0, 0]), abs=1e-7),
+                                "b": pytest.approx(float(final.bias[0]), abs=1e-7)}  # fmt: skip
+    assert ranks[1]["eval"] == {}  # evaluation runs on the main process
+    # the optimiser state of an FSDP run is keyed by name: a DDP resume is refused, by name
+    more = fast_config(steps=10, batch_size=4, ema_decay=0.9)
+    with pytest.raises(ValueError, match="saved with train.distributed=fsdp"):
+        Trainer(LossFunction(make_model(), mse_loss), RegressionData(40), tmp_path / "ref",
+                more).fit()  # fmt: skip
