@@ -15,8 +15,8 @@ from tests.engine.train_toy import RegressionData, fast_config, make_model, mse_
 CPU = torch.device("cpu")
 
 
-def test_the_tuner_keeps_the_faster_count_and_measures_again_later():
-    tuner = ThreadTuner([2, 1], probe_steps=3, skip_steps=1, retune_seconds=100.0)
+def _decided_tuner(retune_seconds=100.0) -> ThreadTuner:
+    tuner = ThreadTuner([2, 1], probe_steps=3, skip_steps=1, retune_seconds=retune_seconds)
     assert tuner.threads() == 2 and not tuner.record(5.0, now=5.0)  # start-up step: not timed
     # consecutive probes at each count; one slow outlier at 1 thread does not decide
     probes = [(2, 0.31), (2, 0.30), (2, 0.29), (1, 0.12), (1, 0.90), (1, 0.11)]
@@ -25,13 +25,31 @@ def test_the_tuner_keeps_the_faster_count_and_measures_again_later():
         assert tuner.measuring and tuner.threads() == n
         results.append(tuner.record(seconds, now=6.0 + i))
     assert results == [False] * 5 + [True]
+    return tuner
+
+
+def test_the_tuner_keeps_the_faster_count_and_measures_again_later():
+    tuner = _decided_tuner()
     assert tuner.choice == 1 and tuner.medians == {2: pytest.approx(0.30), 1: pytest.approx(0.12)}
     assert tuner.threads() == 1 and "CPU threads: 1" in tuner.describe()
-    # the chosen count stays until retune_seconds have passed, then both are measured again
-    assert not tuner.record(0.1, now=60.0) and tuner.threads() == 1
+    # the chosen count stays until retune_seconds have passed, then the other one is measured
+    # again (the chosen one's last step times count)
+    for now in (60.0, 80.0):
+        assert not tuner.record(0.1, now=now) and tuner.threads() == 1
     assert not tuner.record(0.1, now=112.0) and tuner.measuring and tuner.threads() == 2
-    again = [tuner.record(d, now=113.0 + i) for i, d in enumerate([0.2, 0.2, 0.2, 0.5, 0.5, 0.6])]
-    assert again[-1] and tuner.choice == 2 and tuner.rounds == 2  # the machine got quieter
+    again = [tuner.record(0.05, now=113.0 + i) for i in range(3)]
+    assert again == [False, False, True]  # three probes at 2 threads, none at 1
+    assert tuner.choice == 2 and tuner.rounds == 2  # the machine got quieter
+    assert tuner.medians == {2: pytest.approx(0.05), 1: pytest.approx(0.1)}
+
+
+def test_a_clearly_slower_count_is_probed_once_in_a_later_round():
+    tuner = _decided_tuner()
+    for now in (60.0, 80.0, 112.0):
+        tuner.record(0.1, now=now)
+    assert tuner.threads() == 2
+    assert tuner.record(0.5, now=113.0)  # > 2 x 0.1: decided after one step
+    assert tuner.choice == 1 and tuner.rounds == 2 and tuner.medians[2] == 0.5
 
 
 def test_a_tie_goes_to_fewer_threads():

@@ -5,6 +5,8 @@
 # below are ours, sized for one 80 GB GPU per process. Not meant for a CPU:
 #   accelerate launch --num_processes 8 -m sampo.cli train --preset 1x-256 --data DIR \
 #       --tokenizer TOK --cache CACHE --out RUN
+# Where a model and its optimiser state do not fit one GPU: train.distributed=fsdp (FSDP2; see
+# docs/training.md, also for multi-machine launches).
 # The action size is read from the dataset (model.action_dim: 25 is the benchmark's).
 tokenizer:
   model:

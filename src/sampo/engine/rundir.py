@@ -39,7 +39,7 @@ def find_resume(run_dir: Path, resume: str) -> Path | None:
 
 
 # Settings of one invocation, which a resume may change without a warning.
-_PER_INVOCATION = ("resume", "progress")
+_PER_INVOCATION = ("resume", "progress", "num_threads")
 
 
 def write_config(run_dir: Path, data: dict[str, Any], resumed: bool) -> None:
