@@ -72,6 +72,20 @@ def test_train_command_writes_a_loadable_model_with_its_tokenizer(world, capsys)
     assert saved["status"] == "completed" and saved["step"] == 4
 
 
+def test_a_rerun_of_a_finished_run_keeps_its_trained_model(world):
+    cfg = load_world_config(None, [*TINY, "train.eval_every=0", "train.sample_every=0",
+                                   "data.eval_clips=0", "train.ema_decay=0.5"])  # fmt: skip
+    run = world / "rerun"
+    train_world_model(world / "data", run, world / "tok", cfg, cache=world / "latents")
+    saved = (run / "model" / "world_model.safetensors").read_bytes()
+    trained = WorldModel.from_pretrained(run / "model")
+    again = train_world_model(world / "data", run, world / "tok", cfg, cache=world / "latents")
+    assert again.status == "completed" and again.step == 4  # nothing trained again
+    assert (run / "model" / "world_model.safetensors").read_bytes() == saved
+    untrained = WorldModel(trained.cfg).state_dict()
+    assert any(not torch.equal(v, untrained[k]) for k, v in trained.state_dict().items())
+
+
 def test_cache_and_on_the_fly_encoding_train_alike(world):
     cfg = load_world_config(None, [*TINY, "train.eval_every=0", "train.sample_every=0",
                                    "data.eval_clips=0"])  # fmt: skip

@@ -26,6 +26,7 @@ from sampo.core.config import ConfigError, load_config, read_preset
 from sampo.data.state import StateNormalizer
 from sampo.data.store import EpisodeStore
 from sampo.data.windows import WindowDataset
+from sampo.engine import checkpoint as ckpt
 from sampo.engine.config import TrainConfig
 from sampo.engine.objective import Objective
 from sampo.engine.state import StepState, TrainResult
@@ -269,5 +270,9 @@ def train_world_model(
     )
     result = trainer.fit()
     if trainer.is_main and result.status == "completed":
-        trainer.eval_model().save_pretrained(Path(out) / "model", tokenizer=tok)
+        # the final weights (EMA if on) as the checkpoint holds them: also right when fit found
+        # the run finished and trained nothing, and whatever wrapped the model (DDP / FSDP)
+        final = WorldModel(cfg.model)
+        ckpt.load_weights(final, Path(out) / "final", ema=cfg.train.ema)
+        final.save_pretrained(Path(out) / "model", tokenizer=tok)
     return result
