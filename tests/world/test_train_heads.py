@@ -16,7 +16,7 @@ from sampo.core.config import ConfigError
 from sampo.data.state import StateNormalizer
 from sampo.data.store import EpisodeStore
 from sampo.data.windows import WindowDataset
-from sampo.world.train import load_world_config, make_loss_fn, train_world_model
+from sampo.world.train import WorldObjective, load_world_config, train_world_model
 from tests.helpers.task_world import write_task_store
 from tests.helpers.tiny_world import TINY_MODEL, tiny_model, tiny_tokenizer, write_square_store
 
@@ -66,12 +66,12 @@ def test_the_proprio_head_learns_the_normalised_state(world):
     seen = []
     orig = model.loss
     model.loss = lambda *a, **k: seen.append(k["state"]) or orig(*a, **k)
-    loss_fn = make_loss_fn(tiny_tokenizer(), [1, 2, 4, 8], norm)
+    objective = WorldObjective(model, tiny_tokenizer(), [1, 2, 4, 8], norm)
     opt = torch.optim.Adam(model.heads.parameters(), lr=1e-2)
     step = SimpleNamespace(schedule=SimpleNamespace(enabled=False))  # teacher-forced steps
     terms = []
     for _ in range(15):
-        loss, parts = loss_fn(model, batch, step)
+        loss, parts = objective(batch, step)
         opt.zero_grad()
         loss.backward()
         opt.step()
