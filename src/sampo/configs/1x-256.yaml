@@ -5,6 +5,8 @@
 # below are ours, sized for one 80 GB GPU per process. Not meant for a CPU:
 #   accelerate launch --num_processes 8 -m sampo.cli train --preset 1x-256 --data DIR \
 #       --tokenizer TOK --cache CACHE --out RUN
+# Where a model and its optimiser state do not fit one GPU: train.distributed=fsdp (FSDP2; see
+# docs/training.md, also for multi-machine launches).
 # The action size is read from the dataset (model.action_dim: 25 is the benchmark's).
 tokenizer:
   model:
@@ -16,13 +18,14 @@ tokenizer:
     dec_blocks: [1, 2, 2, 3]
     head_channels: 32
     scales: [1, 2, 4, 8, 16]
-  steps: 200000
-  batch_size: 64
-  lr: 4.0e-4
-  warmup_frac: 0.01
+  train:
+    steps: 200000
+    batch_size: 64
+    lr: 4.0e-4
+    warmup_frac: 0.01
+    eval_every: 5000
+    ckpt_every: 5000
   lpips_weight: 0.1
-  eval_every: 5000
-  checkpoint_every: 5000
 encode:
   batch_size: 256
   device: cuda
