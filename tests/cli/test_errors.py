@@ -22,8 +22,8 @@ from tests.helpers.tiny_world import (
 )
 
 TOKENIZER_RUN = [f"model.{o}" for o in TINY_TOKENIZER] + [
-    "steps=2", "batch_size=4", "eval_every=0", "stats_frames=8", "eval_frames=8",
-    "lpips_weight=0", "tensorboard=false", "bf16=false",
+    "train.steps=2", "train.batch_size=4", "train.eval_every=0", "stats_frames=8",
+    "eval_frames=8", "lpips_weight=0", "train.tensorboard=false", "train.precision=fp32",
 ]  # fmt: skip
 WORLD_RUN = [f"model.{o}" for o in TINY_MODEL] + [
     "train.steps=1", "train.warmup_steps=0", "train.batch_size=2", "train.tensorboard=false",

@@ -89,7 +89,7 @@ def test_the_command_line_gives_one_line_and_exit_code_2(world, tmp_path):
     cmd = [sys.executable, "-m", "sampo.cli", "train-tokenizer", "--data", str(world["data"])]
     try:
         proc = subprocess.run(
-            [*cmd, "--out", str(out), "steps=2"], capture_output=True, text=True, env=env
+            [*cmd, "--out", str(out), "train.steps=2"], capture_output=True, text=True, env=env
         )
     finally:
         holder.release()
