@@ -26,7 +26,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         "overrides: the engine's train.* keys as for `sampo train` (train.steps=2000, "
         "train.batch_size=32, train.lr=2e-3, train.time_budget_minutes=10, "
         "train.num_threads=1), the loss weights (lpips_weight=0), device=cpu and "
-        "model.channels=[48,96,128]; see sampo/tokenizer/config.py.",
+        "model.channels=[48,96,128]; see sampo/tokenizer/config.py. model.kind=vq trains the "
+        "multi-scale VQ tokenizer of the SAMPO baseline instead (model.codebook_size=512; see "
+        "sampo/tokenizer/vq_config.py).",
     )
     add_common(p)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -52,7 +54,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_train_tokenizer(args: argparse.Namespace) -> int:
-    from sampo.tokenizer.config import load_tokenizer_config
+    from sampo.tokenizer.vq_config import load_tokenizer_config  # model.kind=vq: the VQ one
     from sampo.tokenizer.train import TrainingInterrupted, train_tokenizer
 
     require(args, "data", "out")

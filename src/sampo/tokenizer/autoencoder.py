@@ -119,6 +119,9 @@ class Tokenizer(nn.Module):
     per channel. Inputs may carry any leading dimensions, e.g. ``(B, T, H, W, 3)``.
     """
 
+    format_tag = FORMAT  # the 'format' of tokenizer.json; the VQ tokenizer has its own
+    config_class = TokenizerConfig
+
     def __init__(self, cfg: TokenizerConfig) -> None:
         super().__init__()
         cfg.validate()
@@ -252,7 +255,7 @@ class Tokenizer(nn.Module):
         atomic_write_json(
             directory / CONFIG_FILE,
             {
-                "format": FORMAT,
+                "format": self.format_tag,
                 "config": asdict(self.cfg),
                 "latent_mean": self.latent_mean.tolist(),
                 "latent_std": self.latent_std.tolist(),
@@ -276,12 +279,16 @@ class Tokenizer(nn.Module):
             directory = directory / "tokenizer"  # a train-tokenizer run directory
         meta = read_json(directory / CONFIG_FILE, what="tokenizer config")
         path = directory / CONFIG_FILE
-        if not isinstance(meta, dict) or meta.get("format") != FORMAT:
-            raise ValueError(f"{path}: field 'format' must be {FORMAT!r}")
+        fmt = meta.get("format") if isinstance(meta, dict) else None
+        if fmt != cls.format_tag:
+            other = _tokenizer_classes().get(fmt)
+            if other is not None and issubclass(other, cls):  # e.g. a VQ tokenizer's directory
+                return other.from_pretrained(directory, device)
+            raise ValueError(f"{path}: field 'format' must be {cls.format_tag!r}")
         if not isinstance(meta.get("config"), dict):
             raise ValueError(f"{path}: missing field 'config'")
         try:
-            cfg = TokenizerConfig(**meta["config"])
+            cfg = cls.config_class(**meta["config"])
         except TypeError as exc:
             raise ValueError(f"{path}: field 'config': {exc}") from None
         model = cls(cfg)
@@ -293,3 +300,10 @@ class Tokenizer(nn.Module):
                 f"{path}: field 'fingerprint' {fp} does not match the weights in {weights}"
             )
         return model.to(device).eval().requires_grad_(False)
+
+
+def _tokenizer_classes() -> dict[str, type[Tokenizer]]:
+    """Every tokenizer class by the format tag of its ``tokenizer.json``."""
+    from sampo.tokenizer.vq import VQTokenizer
+
+    return {Tokenizer.format_tag: Tokenizer, VQTokenizer.format_tag: VQTokenizer}

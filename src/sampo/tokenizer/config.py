@@ -179,11 +179,14 @@ def check_moved_keys(section: dict[str, Any], origin: str) -> None:
 
 
 def load_tokenizer_config(
-    preset: str | None = None, overrides: list[str] | None = None
+    preset: str | None = None,
+    overrides: list[str] | None = None,
+    cls: type[TokenizerTrainConfig] = TokenizerTrainConfig,
 ) -> TokenizerTrainConfig:
     """The ``tokenizer`` section of a preset, then ``key=value`` overrides (``train.steps=500``,
     ``model.channels=[48,96,128]``, ``lpips_weight=0``); the keys that moved under ``train.``
-    are refused with the new name."""
+    are refused with the new name. ``cls``: the config class (the VQ tokenizer's subclass, see
+    ``sampo.tokenizer.vq_config.load_tokenizer_config``, which picks it from ``model.kind``)."""
     if preset:
         check_moved_keys(read_preset(preset, section="tokenizer"), f"preset {preset!r}")
     for item in overrides or []:
@@ -194,7 +197,7 @@ def load_tokenizer_config(
                 f"use {_moved_hint(key, value)!r}"
             )
     return load_config(
-        TokenizerTrainConfig, preset=preset, overrides=overrides,
+        cls, preset=preset, overrides=overrides,
         section="tokenizer" if preset else None,
     )  # fmt: skip
 

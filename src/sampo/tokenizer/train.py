@@ -50,6 +50,7 @@ from sampo.tokenizer.autoencoder import Tokenizer
 from sampo.tokenizer.config import TokenizerTrainConfig, migrate_stored
 from sampo.tokenizer.objective import TokenizerObjective, lpips_network, training_background
 from sampo.tokenizer.run_data import FrameDataset, RunData, evaluate, measure_latent_stats
+from sampo.tokenizer.vq import VQObjective, VQTokenizer, build_tokenizer, codebook_report
 
 TOKENIZER_DIR = "tokenizer"
 # Settings of one invocation, not of the run: a resume may change them.
@@ -190,8 +191,9 @@ def train_tokenizer(
 
     lpips_net = lpips_network(cfg, say)
     torch.manual_seed(cfg.train.seed)
-    objective = TokenizerObjective(
-        Tokenizer(cfg.model), cfg, lpips_net, training_background(cfg, data.train)
+    model = build_tokenizer(cfg.model)  # continuous, or the VQ tokenizer (model.kind=vq)
+    objective = (VQObjective if isinstance(model, VQTokenizer) else TokenizerObjective)(
+        model, cfg, lpips_net, training_background(cfg, data.train)
     )
     world = int(os.environ.get("WORLD_SIZE", "1"))
     trainer = Trainer(
@@ -238,7 +240,7 @@ def _finish(
     say: Callable[[str], None],
 ) -> dict[str, Any]:
     """After training: latent statistics, the saved tokenizer, the full held-out evaluation."""
-    model = Tokenizer(cfg.model)
+    model = build_tokenizer(cfg.model)
     # the trained weights (EMA if on), also when fit had no work left
     ckpt.load_weights(model, out / "final", ema=cfg.train.ema)
     model.to(device).eval().requires_grad_(False)
@@ -266,6 +268,8 @@ def _finish(
         "data_fingerprint": data.fingerprint,
         "data_dir": data.data_dir,
     }
+    if isinstance(model, VQTokenizer):
+        metrics["codebook"] = codebook_report(model, data.held, data.held.spread(len(data.held)))
     log = RunLogger(out, resume_step=result.step, tensorboard=False)
     log.log(result.step, metrics, kind="final")
     log.close()

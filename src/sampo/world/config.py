@@ -30,6 +30,7 @@ NEGATIVES = ("temporal", "in_batch")
 TAU_SAMPLINGS = ("uniform", "logit_normal")
 DTYPES = ("auto", "float32", "bfloat16")
 FLOW_TARGETS = ("latent", "delta")
+FLOW_METHODS = ("dis", "farneback")  # sampo.world.optical_flow
 
 
 @dataclass
@@ -84,6 +85,12 @@ class WorldModelConfig:
     # diversity for fidelity; T = 0 gives the deterministic mean-noise path, suited to
     # deterministic simulators such as PushT. Training's flow loss always uses T = 1.
     sample_temperature: float = 1.0
+    # Optional optical-flow rectification at inference (Sec. III-E; a diagnostic baseline, off by
+    # default): sampling is steered toward the previous latent warped by the dense optical flow
+    # of the last two frames, v' = (1 - lambda) v + lambda v* (sampo.world.rectification).
+    rectification: bool = False
+    rectification_strength: float = 0.5  # lambda in [0, 1]
+    rectification_flow: str = "dis"  # dis | farneback (OpenCV)
     # ---- objectives (eq. 12, 8, 17, 18, 23, 24)
     tau_sampling: str = "uniform"  # uniform | logit_normal
     # Conditioning augmentation of L_Flow (ours; 0 = off): the coarser scales z_{t+1}^{<s} that
@@ -159,6 +166,7 @@ class WorldModelConfig:
             ("tau_sampling", self.tau_sampling, TAU_SAMPLINGS),
             ("inference_dtype", self.inference_dtype, DTYPES),
             ("flow_target", self.flow_target, FLOW_TARGETS),
+            ("rectification_flow", self.rectification_flow, FLOW_METHODS),
         ):
             need(value in allowed, key, f"must be one of {'|'.join(allowed)}, got {value!r}")
         sides = list(self.scales)
@@ -181,6 +189,7 @@ class WorldModelConfig:
         need(self.gamma_max > 0, "gamma_max", "must be > 0")
         need(self.acvf_eta_scale > 0, "acvf_eta_scale", "must be > 0")
         need(self.sample_temperature >= 0, "sample_temperature", "must be >= 0")
+        need(0 <= self.rectification_strength <= 1, "rectification_strength", "must be in [0, 1]")
         n = self.num_scales
         for key in ("ode_steps", "flow_weights", "plan_weights"):
             value = list(getattr(self, key))

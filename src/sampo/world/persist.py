@@ -52,6 +52,12 @@ def save_pretrained(model, directory, tokenizer=None, tokenizer_ref=None) -> Pat
 # Config fields added after the first saved models that only shape the training loss: a file
 # written before them loads with the value that reproduces how it was trained.
 TRAINING_ONLY_ADDED: dict[str, object] = {"coarse_noise": 0.0}
+# Inference options added since: a file written before them samples as it always did (off).
+INFERENCE_ADDED: dict[str, object] = {
+    "rectification": False,
+    "rectification_strength": 0.5,
+    "rectification_flow": "dis",
+}
 
 
 def read_model_meta(directory) -> dict:
@@ -71,11 +77,15 @@ def load_pretrained(directory, device="cpu"):
     directory = Path(directory)
     meta = read_model_meta(directory)
     path = directory / CONFIG_FILE
+    if meta.get("family", "sampo++") == "sampo":  # the conference baseline (model.family=sampo)
+        from sampo.world.sampo.persist import load_pretrained as load_sampo
+
+        return load_sampo(directory, meta, device)
     # save_pretrained writes every key; a missing one must not fall back to its default silently,
     # except the training-only options added since the format began (TRAINING_ONLY_ADDED), which
     # do not change the saved network and read as "off"
     fields = [f.name for f in dataclasses.fields(WorldModelConfig)]
-    config = {**TRAINING_ONLY_ADDED, **meta["config"]}
+    config = {**TRAINING_ONLY_ADDED, **INFERENCE_ADDED, **meta["config"]}
     lacking = sorted(k for k in fields if k not in config)
     if lacking:
         raise ValueError(f"{path}: field 'config' lacks keys {lacking}")
@@ -85,6 +95,10 @@ def load_pretrained(directory, device="cpu"):
         raise ValueError(f"{path}: field 'config': {exc}") from None
     model = WorldModel(cfg)
     load_checked_state(directory / WEIGHTS_FILE, model, "world-model", path)
+    if (meta.get("tokenizer") or {}).get("bundled"):  # decoded frames for rectification's flow
+        from sampo.world.rectification import attach_tokenizer
+
+        attach_tokenizer(model, directory / TOKENIZER_DIR)  # a path, loaded on first use
     return model.to(device).eval()
 
 

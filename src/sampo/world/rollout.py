@@ -152,8 +152,11 @@ def rollout(
                     for s in cfg.scales
                 ]
             hwin = [model.history_frames(fr) for fr in hist]
+            guide = None
+            if cfg.rectification and len(full[0]) >= 2:  # Sec. III-E, off by default
+                guide = _rectification_targets(model, full, tokenizer)
             nxt = model.sample_next(states, hwin, a, noise=noise, generator=generator,
-                                    steps=steps, solver=solver)  # fmt: skip
+                                    steps=steps, solver=solver, guide=guide)  # fmt: skip
             gen.append(nxt.latents)
             used_states.append([h.float() for h in states])
             drifts.append(nxt.drift)
@@ -182,6 +185,15 @@ def rollout(
     _heads(model, out, used, actions)
     model.train(was_training)
     return out
+
+
+def _rectification_targets(model, full, tokenizer) -> list[torch.Tensor]:
+    """The warped previous latent of every scale from the last two frames of the history."""
+    from sampo.world.rectification import frame_tokenizer, warped_targets
+
+    prev, cur = [fr[-2] for fr in full], [fr[-1] for fr in full]
+    tok = frame_tokenizer(model, tokenizer)
+    return warped_targets(prev, cur, tok, model.cfg.rectification_flow)
 
 
 def _recompute_states(model, full, past_actions) -> list[torch.Tensor]:

@@ -73,11 +73,22 @@ SECTIONS = ("model", "train", "data", "rollout")
 
 def load_world_config(preset: str | None, overrides: list[str] | None = None) -> WorldTrainConfig:
     """The ``model``, ``train`` and ``data`` sections of a preset, then ``section.key=value``
-    overrides (``model.planner=single``, ``train.steps=500``)."""
+    overrides (``model.planner=single``, ``train.steps=500``). ``model.family=sampo`` gives the
+    config of the conference baseline instead (``sampo.world.sampo``)."""
+    from sampo.world.sampo.train import load_sampo_config, model_family
+
+    family = model_family(preset, overrides)
+    if family == "sampo":
+        return load_sampo_config(preset, overrides)
+    if family != "sampo++":
+        raise ConfigError(f"model.family: must be sampo++ or sampo, got {family!r}")
+    overrides = [o for o in overrides or [] if o.partition("=")[0].strip() != "model.family"]
     base: dict[str, Any] = {}
     if preset:
         raw = read_preset(preset)
         base = {k: raw[k] for k in SECTIONS if k in raw and raw[k] is not None}
+        if isinstance(base.get("model"), dict):
+            base["model"] = {k: v for k, v in base["model"].items() if k != "family"}
         if not base:
             raise ConfigError(f"preset {preset!r} has none of the sections {SECTIONS}")
         if "rollout" in (base.get("train") or {}):
@@ -216,6 +227,12 @@ def train_world_model(
     ``cache``: a latent cache of this tokenizer and dataset (``sampo encode``); without one the
     frames are encoded on the fly. Returns the engine's result; the model is saved in out/model.
     """
+    from sampo.world.sampo.config import SampoTrainConfig
+
+    if isinstance(cfg, SampoTrainConfig):  # model.family=sampo: the conference baseline
+        from sampo.world.sampo.train import train_sampo
+
+        return train_sampo(data, out, tokenizer, cfg, cache, eval_fn, sample_fn)
     cfg = cfg or WorldTrainConfig()
     store = EpisodeStore.open(data)
     tok = _load_tokenizer(tokenizer)

@@ -146,15 +146,25 @@ class WorldModel(nn.Module):
         action: torch.Tensor | None,
         steps: int | None = None,
         solver: str | None = None,
+        guide: torch.Tensor | None = None,
     ) -> ODEResult:
-        """Integrate equation (11) from noise to ``z_{t+1}^s`` (one scale of Algorithm 2)."""
+        """Integrate equation (11) from noise to ``z_{t+1}^s`` (one scale of Algorithm 2).
+        ``guide``: the warped previous latent w^s that optical-flow rectification steers the
+        velocity toward (``sampo.world.rectification``); None: the model's own field."""
         ctx = self.render_context(coarse_next, history, scale)
         plan = self.renderer.prepare([ctx], planner_state.unsqueeze(1), action, [scale])
+        if guide is not None:
+            from sampo.world.rectification import rectify_velocity
+
+            target, strength = self.flow_target(guide, history), self.cfg.rectification_strength
 
         def fn(x, tau):
             out = self.renderer.velocity([x], tau.view(-1, 1), plan)
             d, c = out.drift_velocity, out.control_residual
-            return out.velocity[0], None if d is None else d[0], None if c is None else c[0]
+            v = out.velocity[0]
+            if guide is not None:
+                v = rectify_velocity(v, x, tau, target, strength)
+            return v, None if d is None else d[0], None if c is None else c[0]
 
         steps = steps or self.cfg.ode_steps[scale]
         res = solve(fn, noise, steps, solver or self.cfg.ode_solver)
@@ -183,9 +193,11 @@ class WorldModel(nn.Module):
         generator: torch.Generator | None = None,
         steps: list[int] | int | None = None,
         solver: str | None = None,
+        guide: list[torch.Tensor] | None = None,
     ) -> NextFrame:
         """Generate ``z_{t+1}^{1:S}`` coarse to fine (inner loop of Algorithm 2), from the noise
-        x_0 (given, or drawn from ``generator``) scaled by ``sample_temperature``."""
+        x_0 (given, or drawn from ``generator``) scaled by ``sample_temperature``. ``guide``:
+        per scale the rectification target (see :meth:`sample_scale`)."""
         cfg = self.cfg
         b, dev = states[0].shape[0], states[0].device
         out, drift, control = [], [], []
@@ -198,7 +210,8 @@ class WorldModel(nn.Module):
             if cfg.sample_temperature != 1.0:
                 x0 = cfg.sample_temperature * x0
             n = steps[s] if isinstance(steps, list) else steps
-            res = self.sample_scale(x0, s, out, history[s], states[s], action, n, solver)
+            g = None if guide is None else guide[s]
+            res = self.sample_scale(x0, s, out, history[s], states[s], action, n, solver, g)
             out.append(res.x1)
             drift.append(res.drift)
             control.append(res.control)
