@@ -148,8 +148,8 @@ def _vq_tokenizer(frames: np.ndarray, codes: int = 16):
     from sampo.tokenizer.vq_config import VQTokenizerConfig
 
     torch.manual_seed(0)
-    tok = VQTokenizer(load_config(VQTokenizerConfig, overrides=[*TINY_TOKENIZER,
-                                                                f"codebook_size={codes}"]))  # fmt: skip
+    over = [*TINY_TOKENIZER, f"codebook_size={codes}"]
+    tok = VQTokenizer(load_config(VQTokenizerConfig, overrides=over))
     x = torch.from_numpy(frames).permute(0, 3, 1, 2).float() / 255
     tok.train()
     with torch.no_grad():
