@@ -1,0 +1,92 @@
+"""The SAMPO row of a comparison (``sampo reproduce table5``): the conference baseline trained and
+evaluated on the same data, tokenizer budget and world-model budget as the SAMPO++ rows.
+
+- :func:`train_vq_tokenizer`: the preset's ``tokenizer`` section (the continuous tokenizer's
+  architecture, steps and wall-clock budget) with ``model.kind=vq``, trained once into a
+  directory and shared by every seed (rerunning returns the finished run or resumes it);
+- :func:`run_sampo_baseline`: one seed: ``sampo train ... model.family=sampo`` under the
+  preset's ``train`` / ``data`` sections and the world-model budget, then ``sampo eval`` on the
+  held-out split; writes ``RUN/result.json`` in the layout of a table5 run (``row``, ``seed``,
+  ``steps``, ``train_seconds``, ``seconds``, ``metrics``) and returns it (a finished run is read
+  back, not retrained).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from sampo.core.io import atomic_write_json, read_json
+
+ROW = "sampo"
+DEFAULT_METRICS = ("fvd", "psnr", "ssim", "lpips", "aa_cos", "cf_acc", "noop_res", "drift_100")
+
+
+def train_vq_tokenizer(
+    data: str | Path,
+    out: str | Path,
+    preset: str = "pusht-quick",
+    budget_minutes: float | None = None,
+    overrides: Sequence[str] = (),
+    progress: bool = True,
+) -> Path:
+    """Train (or finish, or find) the VQ tokenizer of the SAMPO row in ``out``; returns ``out``.
+    ``budget_minutes`` replaces the preset's ``time_budget_minutes`` (None: the preset's, the
+    same as the continuous tokenizer's)."""
+    from sampo.tokenizer.train import train_tokenizer
+    from sampo.tokenizer.vq_config import load_tokenizer_train_config
+
+    over = ["model.kind=vq", *overrides]
+    if budget_minutes is not None:
+        over.append(f"time_budget_minutes={budget_minutes}")
+    cfg = load_tokenizer_train_config(preset, over, section="tokenizer")
+    train_tokenizer(data, out, cfg, progress=progress)
+    return Path(out)
+
+
+def run_sampo_baseline(
+    data: str | Path,
+    tokenizer: str | Path,
+    run: str | Path,
+    *,
+    preset: str = "pusht-quick",
+    budget_minutes: float | None = None,
+    seed: int = 0,
+    protocol: str = "pusht",
+    eval_overrides: Sequence[str] = (),
+    world_overrides: Sequence[str] = (),
+    metric_keys: Sequence[str] = DEFAULT_METRICS,
+) -> dict[str, Any]:
+    """Train and evaluate one seed of the SAMPO baseline with the VQ tokenizer ``tokenizer``
+    into ``run`` (``world/``, ``eval/``, ``result.json``); see the module docstring."""
+    from sampo.evaluation.evaluate import EvalOptions, evaluate
+    from sampo.world.train import load_world_config, train_world_model
+
+    run = Path(run)
+    if (run / "result.json").exists():
+        return read_json(run / "result.json", "SAMPO baseline result")
+    t0 = time.time()
+    over = ["model.family=sampo", f"train.seed={seed}", *world_overrides]
+    if budget_minutes is not None:
+        over.append(f"train.time_budget_minutes={budget_minutes}")
+    cfg = load_world_config(preset, over)
+    cfg.train.progress = False
+    res = train_world_model(data, run / "world", tokenizer, cfg)
+    if res.status != "completed":
+        raise RuntimeError(f"{run}: training ended as {res.status!r} at step {res.step}")
+    metrics = evaluate(run / "world", data, protocol, run / "eval", overrides=list(eval_overrides),
+                       options=EvalOptions(progress=False, figures=False))  # fmt: skip
+    result = {
+        "row": ROW,
+        "seed": seed,
+        "steps": res.step,
+        "train_seconds": res.train_time_s,
+        "seconds": round(time.time() - t0, 1),
+        "metrics": {k: metrics.get(k) for k in metric_keys},
+        "notes": {k: v for k, v in metrics.get("notes", {}).items() if k in metric_keys},
+        "tokenizer": str(Path(tokenizer).resolve()),
+    }
+    atomic_write_json(run / "result.json", result)
+    return result
