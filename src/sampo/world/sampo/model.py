@@ -34,7 +34,7 @@ from sampo.world.planner import TemporalPlanner
 from sampo.world.pooling import LatentPool
 from sampo.world.sampo.config import SampoConfig
 from sampo.world.sampo.motion import MotionPromptEncoder
-from sampo.world.sampo.tokens import Codebook, flatten_tokens, split_tokens
+from sampo.world.sampo.tokens import Codebook, split_tokens
 from sampo.world.sampo.transformer import NextScaleTransformer
 from sampo.world.world_model import WorldModel
 
@@ -189,14 +189,6 @@ class SampoModel(nn.Module):
         from sampo.world.sampo.rollout import rollout
 
         return rollout(self, context, actions, **kwargs)
-
-    def tokens_of(self, latents: list[torch.Tensor]) -> torch.Tensor:
-        """Flat tokens ``(..., L)`` of normalised latent pyramids (the finest scale, quantised
-        again with this model's codebook)."""
-        f0 = latents[-1]
-        lead = f0.shape[:-3]
-        maps = self.codebook.quantize(f0.reshape(-1, *f0.shape[-3:]))
-        return flatten_tokens(maps).reshape(*lead, -1)
 
     def save_pretrained(self, directory, tokenizer=None, tokenizer_ref=None):
         from sampo.world.sampo.persist import save_pretrained
