@@ -100,14 +100,17 @@ def check_compatible(model, tokenizer, store: EpisodeStore, where: Path) -> None
 
 def model_summary(model) -> dict[str, Any]:
     cfg = model.cfg
+    flow = hasattr(cfg, "ode_steps")  # SAMPO (model.family=sampo) samples tokens, no ODE
     return {
+        "family": getattr(model, "family", "sampo++"),
         "action_conditioned": cfg.action_conditioned,
         "action_mode": cfg.action_mode if cfg.action_conditioned else None,
         "planner": cfg.planner,
         "rope": cfg.rope,
         "scales": list(cfg.scales),
         "latent_channels": cfg.latent_channels,
-        "ode_solver": cfg.ode_solver,
-        "ode_steps": list(cfg.ode_steps),
+        "ode_solver": cfg.ode_solver if flow else None,
+        "ode_steps": list(cfg.ode_steps) if flow else None,
+        "rectification": getattr(cfg, "rectification", False),
         "parameters": sum(p.numel() for p in model.parameters()),
     }

@@ -14,7 +14,14 @@ import torch
 
 from sampo.evaluation.context import EvalContext, mean_per_scale, stage_seed
 from sampo.evaluation.eval_data import Point
-from sampo.evaluation.probes import Anchors, counterfactual_probe, flow_probe, predict_chunk
+from sampo.evaluation.probes import (
+    NO_VELOCITY,
+    Anchors,
+    counterfactual_probe,
+    flow_probe,
+    has_velocity_field,
+    predict_chunk,
+)
 from sampo.metrics.gain import action_gain
 from sampo.metrics.world import action_alignment, counterfactual_accuracy
 
@@ -42,6 +49,9 @@ def world_metrics(ctx: EvalContext, seed: int) -> NativeMetrics:
     anchors = data.anchors(points, p.context, p.cf_chunk)
     first = _counterfactual(ctx, out, anchors, points, seed)
     _alignment_and_gain(ctx, out, anchors, first)
+    if not has_velocity_field(model):
+        ctx.note("action_energy", NO_VELOCITY + ": E_s(a) is defined on v^s")
+        return out
     energy = torch.cat(
         [
             flow_probe(model, b, stage_seed(seed, 3, j), o.dtype).action_energy

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import torch
 
 from sampo.evaluation.context import EvalContext, mean_per_scale, stage_seed
-from sampo.evaluation.probes import flow_probe
+from sampo.evaluation.probes import NO_VELOCITY, flow_probe, has_velocity_field
 
 
 @dataclass
@@ -33,6 +33,9 @@ def noop_metrics(ctx: EvalContext, seed: int) -> NoopMetrics:
     out = NoopMetrics()
     if not model.cfg.action_conditioned:
         ctx.note("noop_res", "the model is action-free")
+        return out
+    if not has_velocity_field(model):
+        ctx.note("noop_res", NO_VELOCITY + ", hence no control effect v(a) - v(a_∅)")
         return out
     if not data.has_noop:
         ctx.note("noop_res", "the dataset has no no-op action a_∅ (noop_action is null)")

@@ -16,6 +16,14 @@ import torch
 from sampo.metrics.world import action_energy, noop_residual, pyramid_rms
 from sampo.world.rollout import inference_autocast
 
+# SAMPO (model.family=sampo) samples tokens: no velocity field, so no E_s(a) and no No-op Res.
+NO_VELOCITY = "discrete next-scale prediction (model.family=sampo) has no velocity field"
+
+
+def has_velocity_field(model) -> bool:
+    """Whether ``model`` generates by a velocity field that :func:`flow_probe` can read."""
+    return hasattr(model, "velocity")
+
 
 @dataclass
 class Anchors:
