@@ -47,3 +47,16 @@ def test_eval_runs_on_a_sampo_checkpoint_and_explains_its_null_metrics(tmp_path,
     for key in ("noop_res", "action_energy"):
         assert m[key] is None and "no velocity field" in m["notes"][key], key
     assert m["model"]["family"] == "sampo" and m["model"]["ode_steps"] is None
+
+    # inference options of the trained model from the command line: rectification on
+    rect = tmp_path / "report-rect"
+    args = ["eval", str(tmp_path / "ckpt"), "--data", str(data), "--protocol", "pusht-fast",
+            "--quiet", "--no-perceptual", "--no-figures", "num_videos=2", "horizon=3",
+            "drift_horizon=4", "cf_clips=6"]  # fmt: skip
+    assert main([*args, "--out", str(rect), "model.rectification=true"]) == 0
+    r = json.loads((rect / "metrics.json").read_text())
+    assert r["model"]["rectification"] is True and "rectification" in r["notes"]["model"]
+    assert r["drift_100"] != m["drift_100"]  # the steered rollouts differ
+    capsys.readouterr()
+    assert main([*args, "--out", str(tmp_path / "bad"), "model.renderer_dim=64"]) == 2
+    assert "inference options" in capsys.readouterr().err

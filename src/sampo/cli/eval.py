@@ -64,7 +64,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--no-figures", action="store_true", help="no plots, videos or figures")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
-    p.add_argument("overrides", nargs="*", metavar="key=value", help="protocol field overrides")
+    p.add_argument(
+        "overrides",
+        nargs="*",
+        metavar="key=value",
+        help="protocol field overrides; model.KEY=VALUE sets an inference option of the model "
+        "(model.rectification=true, model.rectification_strength=0.5, model.sample_temperature)",
+    )
     p.set_defaults(func=cmd_eval)
 
 

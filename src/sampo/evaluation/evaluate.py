@@ -43,6 +43,7 @@ from sampo.evaluation.perceptual import KEYS as PERCEPTUAL_KEYS
 from sampo.evaluation.perceptual import PerceptualMetrics, perceptual_metrics
 from sampo.evaluation.protocols import Protocol, get_protocol
 from sampo.evaluation.report import build_metrics, write_report
+from sampo.world.persist import apply_inference_overrides
 
 __all__ = ["CONFIG_FILE", "EvalContext", "EvalOptions", "SeedMetrics", "evaluate"]
 __all__ += ["resolve_checkpoint", "world_metrics"]
@@ -114,6 +115,8 @@ def evaluate(
     Writes the report into ``out`` when given; returns the content of ``metrics.json``."""
     start = time.time()
     o = options or EvalOptions()
+    model_over = [x for x in overrides or [] if x.startswith("model.")]  # inference options
+    overrides = [x for x in overrides or [] if not x.startswith("model.")]
     if isinstance(protocol, Protocol):
         proto = protocol
         proto.validate()
@@ -121,10 +124,13 @@ def evaluate(
         proto = get_protocol(protocol, overrides)
     got = load(checkpoint, data, resolve_device(o.device), tokenizer, latents)
     model, store = got.model, got.store
+    applied = apply_inference_overrides(model, model_over)  # e.g. model.rectification=true
     eval_data = EvalData(store, proto.split, list(model.cfg.scales), got.tokenizer, got.cache)
     ctx = EvalContext(model, got.tokenizer, eval_data, proto, o)
     for n in got.notes:
         ctx.note("latents", n)
+    if applied:
+        ctx.note("model", "inference options set for this evaluation: " + " ".join(applied))
     if proto.resolution != store.meta.image_shape[0]:
         ctx.note(
             "resolution",

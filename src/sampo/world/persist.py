@@ -123,3 +123,30 @@ def load_tokenizer(directory, device="cpu"):
             f"tokenizer in {where} ({tokenizer.fingerprint()})"
         )
     return tokenizer
+
+
+# What ``sampo eval ... model.KEY=VALUE`` may change on a trained model: sampling only.
+INFERENCE_KEYS = (
+    "rectification", "rectification_strength", "rectification_flow", "sample_temperature", "top_k",
+)  # fmt: skip
+
+
+def apply_inference_overrides(model, overrides: list[str]) -> list[str]:
+    """Set inference-only options of a loaded model (either family) from ``model.KEY=VALUE``
+    overrides, e.g. ``model.rectification=true``; the weights are untouched. Returns the
+    overrides applied."""
+    if not overrides:
+        return []
+    items = []
+    for item in overrides:
+        key = item.partition("=")[0].strip().removeprefix("model.")
+        if key not in INFERENCE_KEYS or not hasattr(model.cfg, key):
+            raise ConfigError(
+                f"override {item!r}: a trained model takes only its inference options "
+                f"({', '.join(k for k in INFERENCE_KEYS if hasattr(model.cfg, k))})"
+            )
+        items.append(item.strip().removeprefix("model."))
+    new = load_config(type(model.cfg), base=dataclasses.asdict(model.cfg), overrides=items)
+    for key in {i.partition("=")[0] for i in items}:
+        setattr(model.cfg, key, getattr(new, key))
+    return list(overrides)
