@@ -18,7 +18,7 @@ from sampo.tokenizer.vq import VQTokenizer
 from sampo.tokenizer.vq_config import (
     VQTokenizerConfig,
     VQTokenizerTrainConfig,
-    load_tokenizer_train_config,
+    load_tokenizer_config,
 )
 from tests.tokenizer.conftest import TINY_MODEL
 
@@ -117,18 +117,16 @@ def test_public_latents_are_the_quantised_ones_and_the_tokenizer_loads_by_format
 
 
 def test_model_kind_selects_the_config_and_the_continuous_default_is_untouched():
-    assert type(load_tokenizer_train_config(None, [])) is TokenizerTrainConfig
-    assert type(load_tokenizer_train_config(None, ["model.kind=continuous"])) is (
-        TokenizerTrainConfig
-    )
-    vq = load_tokenizer_train_config(None, ["model.kind=vq", "model.codebook_size=64"])
+    assert type(load_tokenizer_config(None, [])) is TokenizerTrainConfig
+    assert type(load_tokenizer_config(None, ["model.kind=continuous"])) is (TokenizerTrainConfig)
+    vq = load_tokenizer_config(None, ["model.kind=vq", "model.codebook_size=64"])
     assert isinstance(vq, VQTokenizerTrainConfig) and vq.model.codebook_size == 64
-    vq = load_tokenizer_train_config("pusht-quick", ["model.kind=vq"], section="tokenizer")
+    vq = load_tokenizer_config("pusht-quick", ["model.kind=vq"])
     assert vq.model.channels == [48, 96, 128] and vq.model.kind == "vq"
     with pytest.raises(ConfigError, match="model.kind"):
-        load_tokenizer_train_config(None, ["model.kind=fsq"])
+        load_tokenizer_config(None, ["model.kind=fsq"])
     with pytest.raises(ConfigError, match="codebook_size"):
-        load_tokenizer_train_config(None, ["model.codebook_size=64"])  # a VQ key, continuous
+        load_tokenizer_config(None, ["model.codebook_size=64"])  # a VQ key, continuous
     assert "kind" not in TokenizerConfig.__dataclass_fields__  # fingerprints do not change
 
 
@@ -139,8 +137,9 @@ def test_train_tokenizer_vq_logs_codebook_usage_and_restarts(pusht_store, tmp_pa
     rc = main([
         "train-tokenizer", "--data", str(pusht_store.root), "--out", str(out), "--quiet",
         "model.kind=vq", "model.codebook_size=64", "model.restart_every=5", *TINY_MODEL,
-        "steps=20", "batch_size=8", "eval_every=0", "bf16=false", "stats_frames=64",
-        "num_threads=1", "tensorboard=false", "lpips_weight=0", "log_every=5",
+        "train.steps=20", "train.batch_size=8", "train.eval_every=0", "train.precision=fp32",
+        "stats_frames=64", "train.num_threads=1", "train.tensorboard=false", "lpips_weight=0",
+        "train.log_every=5",
     ])  # fmt: skip
     assert rc == 0, capsys.readouterr().err
     rows = [json.loads(x) for x in (out / "log.jsonl").read_text().splitlines()]

@@ -33,15 +33,15 @@ def train_vq_tokenizer(
     progress: bool = True,
 ) -> Path:
     """Train (or finish, or find) the VQ tokenizer of the SAMPO row in ``out``; returns ``out``.
-    ``budget_minutes`` replaces the preset's ``time_budget_minutes`` (None: the preset's, the
+    ``budget_minutes`` replaces the preset's ``train.time_budget_minutes`` (None: the preset's, the
     same as the continuous tokenizer's)."""
     from sampo.tokenizer.train import train_tokenizer
-    from sampo.tokenizer.vq_config import load_tokenizer_train_config
+    from sampo.tokenizer.vq_config import load_tokenizer_config
 
     over = ["model.kind=vq", *overrides]
     if budget_minutes is not None:
-        over.append(f"time_budget_minutes={budget_minutes}")
-    cfg = load_tokenizer_train_config(preset, over, section="tokenizer")
+        over.append(f"train.time_budget_minutes={budget_minutes}")
+    cfg = load_tokenizer_config(preset, over)
     train_tokenizer(data, out, cfg, progress=progress)
     return Path(out)
 

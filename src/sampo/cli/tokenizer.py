@@ -54,8 +54,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_train_tokenizer(args: argparse.Namespace) -> int:
-    from sampo.tokenizer.vq_config import load_tokenizer_config  # model.kind=vq: the VQ one
     from sampo.tokenizer.train import TrainingInterrupted, train_tokenizer
+    from sampo.tokenizer.vq_config import load_tokenizer_config  # model.kind=vq: the VQ one
 
     require(args, "data", "out")
     cfg = load_tokenizer_config(args.preset, args.overrides)

@@ -16,7 +16,7 @@ from typing import Any
 
 from sampo.core.config import ConfigError, load_config, read_preset
 from sampo.tokenizer.config import TokenizerConfig, TokenizerTrainConfig, check_moved_keys
-from sampo.tokenizer.config import load_tokenizer_config as load_continuous_or
+from sampo.tokenizer.config import load_tokenizer_config as _load_base
 
 KINDS = ("continuous", "vq")
 
@@ -80,13 +80,13 @@ def load_tokenizer_config(
     if kind is not None and kind not in KINDS:
         raise ConfigError(f"tokenizer.model.kind: must be one of {'|'.join(KINDS)}, got {kind!r}")
     if kind == "vq":
-        return load_continuous_or(preset, overrides, cls=VQTokenizerTrainConfig)
+        return _load_base(preset, overrides, cls=VQTokenizerTrainConfig)
     if kind is None:
-        return load_continuous_or(preset, overrides)
+        return _load_base(preset, overrides)
     # continuous, named explicitly: the key is not part of TokenizerConfig
     rest = [o for o in overrides if o.partition("=")[0].strip() != "model.kind"]
     if not isinstance(raw.get("model"), dict) or "kind" not in raw["model"]:
-        return load_continuous_or(preset, rest)
+        return _load_base(preset, rest)
     check_moved_keys(raw, f"preset {preset!r}")
     base = {**raw, "model": {k: v for k, v in raw["model"].items() if k != "kind"}}
     return load_config(TokenizerTrainConfig, overrides=rest, base=base)

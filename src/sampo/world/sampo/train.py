@@ -26,6 +26,8 @@ from tqdm import tqdm
 from sampo.core.config import ConfigError, load_config, read_preset
 from sampo.data.store import EpisodeStore
 from sampo.data.windows import WindowDataset
+from sampo.engine import checkpoint as ckpt
+from sampo.engine.objective import Objective
 from sampo.engine.state import StepState, TrainResult
 from sampo.engine.trainer import Trainer
 from sampo.world.optical_flow import to_gray
@@ -179,11 +181,17 @@ class SampoWindows(Dataset):
         return item
 
 
-def make_loss_fn(context: int):
-    def loss_fn(model: SampoModel, batch: dict[str, Any], state: StepState):
-        return model.loss(batch["tokens"], batch.get("actions"), batch.get("motion"), context)
+class SampoObjective(Objective):
+    """The cross-entropy of ``SampoModel.loss`` on a batch of tokenised windows, as the module
+    the engine wraps."""
 
-    return loss_fn
+    def __init__(self, model: SampoModel, context: int) -> None:
+        super().__init__(model)
+        self.context = context
+
+    def forward(self, batch: dict[str, Any], state: StepState):
+        m: SampoModel = self.model
+        return m.loss(batch["tokens"], batch.get("actions"), batch.get("motion"), self.context)
 
 
 # ---------------------------------------------------------------------------------- training
@@ -234,8 +242,7 @@ def train_sampo(
     model.codebook.copy_from(tok)
     attach_tokenizer(model, Path(tokenizer))  # decoded context frames for the motion prompts
     trainer = Trainer(
-        model,
-        make_loss_fn(d.context),
+        SampoObjective(model, d.context),
         SampoWindows(windows, tokens),
         out,
         cfg.train,
@@ -249,5 +256,9 @@ def train_sampo(
     )
     result = trainer.fit()
     if trainer.is_main and result.status == "completed":
-        trainer.eval_model().save_pretrained(Path(out) / "model", tokenizer=tok)
+        # the final weights (EMA if on) as the checkpoint holds them (the codebook copy too):
+        # also right when fit found the run finished and trained nothing
+        final = SampoModel(cfg.model)
+        ckpt.load_weights(final, Path(out) / "final", ema=cfg.train.ema)
+        final.save_pretrained(Path(out) / "model", tokenizer=tok)
     return result
