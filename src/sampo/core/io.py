@@ -7,11 +7,16 @@ from __future__ import annotations
 
 import hashlib
 import json
+import lzma
 import os
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, BinaryIO
+
+# A safetensors file may be kept xz-compressed beside where it is expected (``NAME.safetensors.xz``,
+# as the models shipped inside the package are): load_checked_state reads either.
+XZ_SUFFIX = ".xz"
 
 
 def _umask() -> int:
@@ -89,20 +94,40 @@ def atomic_save_safetensors(
     atomic_write_bytes(Path(path), data)
 
 
+def state_fingerprint(config: dict, state: dict[str, Any]) -> str:
+    """A short hash of a config and every tensor of a state dict (name, dtype, shape, bytes):
+    changes when any of them does."""
+    import torch
+
+    h = hashlib.sha256(json.dumps(config, sort_keys=True).encode())
+    for name, t in sorted(state.items()):
+        t = t.detach().cpu().contiguous()
+        h.update(f"{name}:{t.dtype}:{tuple(t.shape)}".encode())
+        h.update(t.reshape(-1).view(torch.uint8).numpy().tobytes() if t.numel() else b"")
+    return h.hexdigest()[:16]
+
+
 def load_checked_state(weights: Path, model: Any, what: str, config_file: Path) -> None:
     """Load the safetensors file ``weights`` into ``model`` after checking it: present, readable,
     the tensors the model's config (from ``config_file``) needs with their shapes, all finite.
     Every error names the file; ``what`` names the kind of weights ("tokenizer", ...)."""
     import torch
     from safetensors import SafetensorError
+    from safetensors.torch import load as load_safetensors_bytes
     from safetensors.torch import load_file
 
     weights = Path(weights)
+    packed = weights.with_name(weights.name + XZ_SUFFIX)
+    if not weights.exists() and packed.exists():
+        weights = packed
     if not weights.exists():
         raise FileNotFoundError(f"{weights}: {what} weights not found")
     try:
-        state = load_file(str(weights))
-    except (SafetensorError, OSError) as exc:
+        if weights.name.endswith(XZ_SUFFIX):
+            state = load_safetensors_bytes(lzma.decompress(weights.read_bytes()))
+        else:
+            state = load_file(str(weights))
+    except (SafetensorError, OSError, lzma.LZMAError) as exc:
         raise ValueError(f"{weights}: corrupt {what} weights ({exc})") from None
     expected = model.state_dict()
     missing = sorted(set(expected) - set(state))

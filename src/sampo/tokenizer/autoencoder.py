@@ -15,8 +15,6 @@ with the weights, so the world model sees latents of roughly unit scale.
 
 from __future__ import annotations
 
-import hashlib
-import json
 from collections.abc import Sequence
 from dataclasses import asdict
 from pathlib import Path
@@ -25,7 +23,13 @@ import numpy as np
 import torch
 import torch.nn as nn
 
-from sampo.core.io import atomic_save_safetensors, atomic_write_json, load_checked_state, read_json
+from sampo.core.io import (
+    atomic_save_safetensors,
+    atomic_write_json,
+    load_checked_state,
+    read_json,
+    state_fingerprint,
+)
 from sampo.core.media import to_uint8  # noqa: F401 (decoded frames -> uint8, imported from here)
 from sampo.tokenizer.config import TokenizerConfig
 from sampo.tokenizer.pyramid import build_pyramid
@@ -240,12 +244,7 @@ class Tokenizer(nn.Module):
     # ----------------------------------------------------------------------------- persistence
     def fingerprint(self) -> str:
         """A short hash of the config and every weight and statistic: changes when any does."""
-        h = hashlib.sha256(json.dumps(asdict(self.cfg), sort_keys=True).encode())
-        for name, t in sorted(self.state_dict().items()):
-            t = t.detach().cpu().contiguous()
-            h.update(f"{name}:{t.dtype}:{tuple(t.shape)}".encode())
-            h.update(t.view(torch.uint8).numpy().tobytes() if t.numel() else b"")
-        return h.hexdigest()[:16]
+        return state_fingerprint(asdict(self.cfg), self.state_dict())
 
     def save_pretrained(self, directory: str | Path) -> Path:
         """Write ``tokenizer.json`` (config, statistics, fingerprint) and safetensors weights."""

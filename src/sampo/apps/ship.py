@@ -1,0 +1,263 @@
+"""Pack a finished ``sampo quickstart`` run into the package as a shipped model
+(:mod:`sampo.control.pretrained`), with its model card.
+
+``ship_run(RUN)`` reads ``RUN/world/model`` (world model and bundled tokenizer), ``RUN/data``
+(the dataset's metadata and the train split's state statistics), ``RUN/quickstart.json`` and
+``RUN/eval/metrics.json`` (what the run measured), and writes ``sampo/pretrained_models/NAME/``:
+
+1. every weight matrix (tensors of two or more dimensions) is rounded to float16 when that is
+   exact enough to be measured as lossless (step 2); vectors (biases, norms, latent statistics)
+   stay float32. The fingerprints are those of the rounded weights as loaded (float32);
+2. ``precision_check``: the tokenizer's PSNR on the test split's frames and the one-step checks of
+   ``sampo train`` (:class:`sampo.world.checks.WorldEval`: CF Acc, one-step PSNR) on the test
+   split, with the float32 weights and with the rounded ones, side by side in the card;
+3. the safetensors files are xz-compressed (``*.safetensors.xz``), and the whole folder must stay
+   within ``max_bytes`` (10 MB);
+4. ``card.json`` and ``MODEL_CARD.md``: data and its seed, preset, command, commit, training
+   time and steps, the measured metrics, the fingerprints and the files' SHA-256.
+
+The folder is written beside the destination and renamed into place. An existing shipped model
+is replaced only when the new run's CF Acc is not lower (``replace=True`` overrides).
+"""
+
+from __future__ import annotations
+
+import lzma
+import os
+import shutil
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from sampo import __version__
+from sampo.core.io import XZ_SUFFIX, atomic_write_json, atomic_write_text, read_json
+from sampo.control.pretrained import (
+    CARD_FILE,
+    CARD_MD,
+    DATASET_FILE,
+    SHIPPED_ROOT,
+    load_shipped,
+    world_fingerprint,
+)
+from sampo.metrics.weights import file_sha256
+
+MAX_BYTES = 10_000_000
+METRIC_KEYS = ("cf_acc", "aa_cos", "noop_res", "drift_100", "psnr", "ssim", "lpips", "fvd")
+
+
+def half_round(module: torch.nn.Module) -> list[str]:
+    """Round every floating tensor of two or more dimensions to float16 and back, in place
+    (values beyond float16's range are left alone); returns the names rounded."""
+    rounded = []
+    with torch.no_grad():
+        for name, t in module.state_dict(keep_vars=True).items():
+            if t.is_floating_point() and t.dim() >= 2:
+                if float(t.abs().max()) < float(torch.finfo(torch.float16).max):
+                    t.data.copy_(t.data.half().float())
+                    rounded.append(name)
+    return rounded
+
+
+def _pack_weights(path: Path, rounded: set[str]) -> None:
+    """``X.safetensors`` (float32) -> ``X.safetensors.xz``, the rounded tensors as float16."""
+    from safetensors.torch import load_file, save
+
+    state = load_file(str(path))
+    meta = _safetensors_metadata(path)
+    state = {k: (v.half() if k in rounded else v) for k, v in state.items()}
+    data = lzma.compress(save(state, metadata=meta), preset=9 | lzma.PRESET_EXTREME)
+    packed = path.with_name(path.name + XZ_SUFFIX)
+    packed.write_bytes(data)
+    path.unlink()
+
+
+def _safetensors_metadata(path: Path) -> dict[str, str] | None:
+    from safetensors import safe_open
+
+    with safe_open(str(path), framework="pt") as f:
+        return f.metadata()
+
+
+def tokenizer_psnr(tokenizer, frames: np.ndarray, batch: int = 128) -> float:
+    """Mean PSNR (dB) of ``frames`` (N, H, W, 3) uint8 through encode -> decode."""
+    from sampo.metrics.frames import psnr
+
+    vals = []
+    with torch.no_grad():
+        for i in range(0, len(frames), batch):
+            x = torch.from_numpy(frames[i : i + batch])
+            rec = torch.as_tensor(tokenizer.decode(tokenizer.encode(x))).float()
+            vals.append(psnr(rec, x.permute(0, 3, 1, 2)))
+    return float(torch.cat(vals).mean())
+
+
+def one_step(store, model, tokenizer, context: int, cf_chunk: int, clips: int) -> dict:
+    """``sampo train``'s one-step checks on the test split (CF Acc, one-step PSNR)."""
+    from sampo.world.checks import WorldEval
+
+    checks = WorldEval(store, tokenizer, "test", context, 1, clips=clips, cf_chunk=cf_chunk)
+    with torch.no_grad():
+        m = checks.eval_fn(model, 0)
+    keep = ("val_cf_acc", "val_psnr", "val_psnr_moving", "val_copy_last_psnr_moving")
+    return {k.removeprefix("val_"): round(float(m[k]), 4) for k in keep if k in m}
+
+
+def _test_frames(store, limit: int = 1024) -> np.ndarray:
+    frames = [np.asarray(store.episode(i).frames) for i in store.episode_ids("test")]
+    out = np.concatenate(frames) if frames else np.zeros((0, *store.meta.image_shape), np.uint8)
+    return out[np.linspace(0, len(out) - 1, min(limit, len(out))).astype(int)] if len(out) else out
+
+
+def _run_facts(run: Path) -> dict[str, Any]:
+    """What the run's own files say: quickstart.json, eval/metrics.json, world/config.yaml."""
+    import yaml
+
+    qs = read_json(run / "quickstart.json", "quickstart summary")
+    ev = read_json(run / "eval" / "metrics.json", "evaluation metrics")
+    cfg_path = run / "world" / "config.yaml"
+    cfg = yaml.safe_load(cfg_path.read_text()) if cfg_path.exists() else {}
+    for key in ("tokenizer", "world", "seconds"):
+        if not isinstance(qs.get(key), dict):
+            raise ValueError(f"{run / 'quickstart.json'}: missing field {key!r} (run unfinished?)")
+    return {"quickstart": qs, "eval": ev, "config": cfg or {}}
+
+
+def build_card(run: Path, facts: dict, store, extra: dict) -> dict[str, Any]:
+    qs, ev = facts["quickstart"], facts["eval"]
+    meta = store.meta
+    splits = {k: len(v) for k, v in meta.splits.items()}
+    one_step = (qs.get("eval") or {}).get("one_step_test") or {}
+    tok, world = qs["tokenizer"], qs["world"]
+    return {
+        "name": extra["name"],
+        "format": "sampo-shipped-model/1",
+        "sampo_version": __version__,
+        "torch_version": torch.__version__,
+        "shipped_at": datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
+        "source_run": str(run),
+        "command": extra["command"],
+        "commit": extra["commit"],
+        "preset": qs.get("preset"),
+        "protocol": qs.get("protocol"),
+        "data": {
+            "source": meta.source,
+            "collect": (meta.info or {}).get("collect"),
+            "episodes": meta.num_episodes,
+            "frames": meta.num_frames,
+            "splits": splits,
+            "image_shape": list(meta.image_shape),
+            "fps": meta.fps,
+        },
+        "training": {
+            "seconds": qs.get("seconds"),
+            "tokenizer_steps": tok.get("steps"),
+            "tokenizer_seconds": tok.get("train_seconds"),
+            "world_steps": world.get("step"),
+            "world_clips_per_s": world.get("clips_per_s"),
+            "world_status": world.get("status"),
+        },
+        "metrics": {
+            "eval": {k: ev.get(k) for k in METRIC_KEYS},
+            "eval_protocol": qs.get("protocol"),
+            "one_step_test": one_step,
+            "tokenizer_val_psnr": tok.get("psnr"),
+            "tokenizer_val_ssim": tok.get("ssim"),
+        },
+        "precision_check": extra["precision_check"],
+        "storage": extra["storage"],
+        "fingerprint": extra["fingerprint"],
+    }
+
+
+def ship_run(
+    run: str | Path,
+    name: str = "pusht",
+    dest_root: str | Path | None = None,
+    commit: str | None = None,
+    command: str | None = None,
+    clips: int = 256,
+    replace: bool = False,
+    max_bytes: int = MAX_BYTES,
+    log=print,
+) -> dict[str, Any]:
+    """Pack ``run`` into ``dest_root/name`` (default: the package's folder); returns the card."""
+    from sampo.apps.model_card import render_card
+    from sampo.control.world_spec import load_world
+    from sampo.data.state import StateNormalizer
+    from sampo.data.store import EpisodeStore
+
+    run = Path(run).resolve()
+    dest = Path(dest_root or SHIPPED_ROOT) / name
+    facts = _run_facts(run)
+    store = EpisodeStore.open(run / "data")
+    old_card = dest / CARD_FILE
+    new_cf = facts["eval"].get("cf_acc")
+    if old_card.exists() and not replace:
+        old_cf = ((read_json(old_card, "model card").get("metrics") or {}).get("eval") or {}).get(
+            "cf_acc"
+        )
+        if old_cf is not None and (new_cf is None or new_cf < old_cf):
+            raise ValueError(
+                f"{old_card}: the shipped model has CF Acc {old_cf}, the run {new_cf}; "
+                "replace it only by a better one (or pass replace=True / --replace)"
+            )
+    cfg_data = facts["config"].get("data") or {}
+    context, cf_chunk = int(cfg_data.get("context", 2)), int(cfg_data.get("cf_chunk", 1))
+    t0 = time.time()
+    model, tok = load_world(run / "world" / "model")
+    check: dict[str, Any] = {"split": "test", "clips": clips}
+    frames = _test_frames(store)
+    log(f"[ship] float32: tokenizer PSNR and one-step checks on {len(frames)} test frames")
+    check["float32"] = {"tokenizer_psnr": round(tokenizer_psnr(tok, frames), 4),
+                        **one_step(store, model, tok, context, cf_chunk, clips)}  # fmt: skip
+    rounded_w, rounded_t = set(half_round(model)), set(half_round(tok))
+    log("[ship] float16-stored weights: the same checks")
+    check["float16_stored"] = {"tokenizer_psnr": round(tokenizer_psnr(tok, frames), 4),
+                               **one_step(store, model, tok, context, cf_chunk, clips)}  # fmt: skip
+    check["seconds"] = round(time.time() - t0, 1)
+
+    tmp = dest.parent / f".{name}.tmp-{os.getpid()}"
+    shutil.rmtree(tmp, ignore_errors=True)
+    model.save_pretrained(tmp, tokenizer=tok)
+    _pack_weights(tmp / "world_model.safetensors", rounded_w)
+    _pack_weights(tmp / "tokenizer" / "tokenizer.safetensors", rounded_t)
+    norm = StateNormalizer.from_store(store, "train") if model.cfg.proprio_dim else None
+    shipped_meta = store.meta.to_json() | {"episodes": [], "splits": {}, "complete": True}
+    atomic_write_json(tmp / DATASET_FILE, {"meta": shipped_meta,
+                                           "state_norm": norm.to_json() if norm else {}})  # fmt: skip
+    files = sorted(p for p in tmp.rglob("*") if p.is_file())
+    storage = {
+        "bytes": sum(p.stat().st_size for p in files),
+        "float16_tensors": len(rounded_w) + len(rounded_t),
+        "float32_tensors": len(model.state_dict()) + len(tok.state_dict()) - len(rounded_w)
+        - len(rounded_t),
+        "compression": "xz",
+    }
+    fingerprint = {
+        "world_model": world_fingerprint(model),
+        "tokenizer": tok.fingerprint(),
+        "files": {str(p.relative_to(tmp)): file_sha256(p) for p in files},
+    }
+    extra = {"name": name, "commit": commit or "unknown", "precision_check": check,
+             "command": command or f"sampo quickstart --out {run}", "storage": storage,
+             "fingerprint": fingerprint}  # fmt: skip
+    card = build_card(run, facts, store, extra)
+    atomic_write_json(tmp / CARD_FILE, card)
+    atomic_write_text(tmp / CARD_MD, render_card(card))
+    total = sum(p.stat().st_size for p in tmp.rglob("*") if p.is_file())
+    if total > max_bytes:
+        shutil.rmtree(tmp)
+        raise ValueError(f"{dest}: the packed model is {total} bytes, over the {max_bytes} limit")
+    load_shipped(tmp, name=name)  # loads and matches its fingerprints, or raises
+    old = dest.parent / f".{name}.old-{os.getpid()}"
+    if dest.exists():
+        os.replace(dest, old)
+    os.replace(tmp, dest)
+    shutil.rmtree(old, ignore_errors=True)
+    log(f"[ship] {dest}: {total} bytes; CF Acc fp32 {check['float32'].get('cf_acc')} / "
+        f"fp16 {check['float16_stored'].get('cf_acc')}")  # fmt: skip
+    return card
