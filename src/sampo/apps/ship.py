@@ -34,7 +34,6 @@ import numpy as np
 import torch
 
 from sampo import __version__
-from sampo.core.io import XZ_SUFFIX, atomic_write_json, atomic_write_text, read_json
 from sampo.control.pretrained import (
     CARD_FILE,
     CARD_MD,
@@ -43,7 +42,7 @@ from sampo.control.pretrained import (
     load_shipped,
     world_fingerprint,
 )
-from sampo.metrics.weights import file_sha256
+from sampo.core.io import XZ_SUFFIX, atomic_write_json, atomic_write_text, file_sha256, read_json
 
 MAX_BYTES = 10_000_000
 METRIC_KEYS = ("cf_acc", "aa_cos", "noop_res", "drift_100", "psnr", "ssim", "lpips", "fvd")
@@ -55,10 +54,10 @@ def half_round(module: torch.nn.Module) -> list[str]:
     rounded = []
     with torch.no_grad():
         for name, t in module.state_dict(keep_vars=True).items():
-            if t.is_floating_point() and t.dim() >= 2:
-                if float(t.abs().max()) < float(torch.finfo(torch.float16).max):
-                    t.data.copy_(t.data.half().float())
-                    rounded.append(name)
+            big = t.is_floating_point() and t.dim() >= 2
+            if big and float(t.abs().max()) < float(torch.finfo(torch.float16).max):
+                t.data.copy_(t.data.half().float())
+                rounded.append(name)
     return rounded
 
 
@@ -227,13 +226,15 @@ def ship_run(
     _pack_weights(tmp / "tokenizer" / "tokenizer.safetensors", rounded_t)
     norm = StateNormalizer.from_store(store, "train") if model.cfg.proprio_dim else None
     shipped_meta = store.meta.to_json() | {"episodes": [], "splits": {}, "complete": True}
-    atomic_write_json(tmp / DATASET_FILE, {"meta": shipped_meta,
-                                           "state_norm": norm.to_json() if norm else {}})  # fmt: skip
+    state_norm = norm.to_json() if norm else {}
+    atomic_write_json(tmp / DATASET_FILE, {"meta": shipped_meta, "state_norm": state_norm})
     files = sorted(p for p in tmp.rglob("*") if p.is_file())
     storage = {
         "bytes": sum(p.stat().st_size for p in files),
         "float16_tensors": len(rounded_w) + len(rounded_t),
-        "float32_tensors": len(model.state_dict()) + len(tok.state_dict()) - len(rounded_w)
+        "float32_tensors": len(model.state_dict())
+        + len(tok.state_dict())
+        - len(rounded_w)
         - len(rounded_t),
         "compression": "xz",
     }

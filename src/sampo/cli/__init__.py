@@ -36,6 +36,8 @@ COMMAND_MODULES = [
     "metrics",
     "quickstart",
     "reproduce",
+    "rollout",
+    "play",
 ]
 
 

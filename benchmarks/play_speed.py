@@ -1,0 +1,102 @@
+"""Benchmark: frames per second of ``sampo play`` (one session, the PushT target path), with the
+shipped model or a given checkpoint.
+
+Each frame is what the server does per frame: the action from the target and the agent estimate,
+one incremental step of the world model (planner block, coarse-to-fine ODE, heads, decode of the
+shown frame), the real simulator's step (with ``--real``) and the PNG encoding of the frames. The
+target circles the workspace so that the agent keeps moving. Reported per setting (precision x
+ODE steps): wall-clock frames/s, the median step latency, and the median CPU time of the step's
+thread (on a busy machine the wall clock includes waiting for a core; the CPU time does not).
+
+    python benchmarks/play_speed.py [CHECKPOINT] [--frames 40] [--threads 1]
+
+Writes benchmarks/results/play_speed.json (``--out``) atomically.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import shlex
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from sampo.apps.play import load_play_world
+from sampo.apps.play.server import frame_message
+from sampo.apps.play.session import PlaySession
+from sampo.core.io import atomic_write_json
+
+RESULTS = Path(__file__).parent / "results"
+
+
+def run(world, frames: int, real: bool) -> dict:
+    s = PlaySession(world, real=real)
+    s.reset(0)
+    walls, cpus, lat = [], [], []
+    for k in range(frames + 3):  # three warm-up frames
+        ang = 2 * np.pi * k / 40
+        target = (256 + 150 * np.cos(ang), 256 + 150 * np.sin(ang))
+        t0, c0 = time.perf_counter(), time.thread_time()
+        r = s.step(target=target)
+        frame_message(r)  # PNG encoding, as sent
+        if k >= 3:
+            walls.append(time.perf_counter() - t0)
+            cpus.append(time.thread_time() - c0)
+            lat.append(r.latency_ms)
+    s.close()
+    return {
+        "frames": frames,
+        "fps_wall": round(frames / sum(walls), 2),
+        "step_latency_ms_median": round(statistics.median(lat), 1),
+        "frame_cpu_ms_median": round(1e3 * statistics.median(cpus), 1),
+        "fps_cpu": round(1.0 / statistics.median(cpus), 2),
+    }
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("checkpoint", nargs="?", help="default: the shipped pusht model")
+    p.add_argument("--frames", type=int, default=40)
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--dtypes", nargs="+", default=["float32", "bfloat16"])
+    p.add_argument("--steps", nargs="+", default=["model", "4,4,3,3", "2,2,2,2"],
+                   help="ODE steps per scale to try ('model': the model's own)")
+    p.add_argument("--real", action="store_true", help="step the real simulator too")
+    p.add_argument("--out", default=str(RESULTS / "play_speed.json"))
+    args = p.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    load0 = os.getloadavg()[0]
+    results = []
+    for dtype in args.dtypes:
+        for st in args.steps:
+            steps = None if st == "model" else [int(x) for x in st.split(",")]
+            world = load_play_world(args.checkpoint, ode_steps=steps, dtype=dtype)
+            res = {"dtype": dtype, "ode_steps": steps or list(world.model.cfg.ode_steps),
+                   **run(world, args.frames, args.real)}  # fmt: skip
+            print(res, flush=True)
+            results.append(res)
+    atomic_write_json(
+        Path(args.out),
+        {
+            "command": " ".join(shlex.quote(a) for a in [sys.executable, *sys.argv]),
+            "torch": torch.__version__,
+            "threads": args.threads,
+            "machine": platform.processor() or platform.machine(),
+            "cpus": os.cpu_count(),
+            "load_average_start": round(load0, 2),
+            "load_average_end": round(os.getloadavg()[0], 2),
+            "real_simulator": args.real,
+            "results": results,
+        },
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
