@@ -65,8 +65,12 @@ def main(argv=None) -> int:
     p.add_argument("--frames", type=int, default=40)
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--dtypes", nargs="+", default=["float32", "bfloat16"])
-    p.add_argument("--steps", nargs="+", default=["model", "4,4,3,3", "2,2,2,2"],
-                   help="ODE steps per scale to try ('model': the model's own)")
+    p.add_argument(
+        "--steps",
+        nargs="+",
+        default=["model", "4,4,3,3", "2,2,2,2"],
+        help="ODE steps per scale to try ('model': the model's own)",
+    )
     p.add_argument("--real", action="store_true", help="step the real simulator too")
     p.add_argument("--out", default=str(RESULTS / "play_speed.json"))
     args = p.parse_args(argv)

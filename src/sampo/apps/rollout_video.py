@@ -104,7 +104,7 @@ def rollout_video(checkpoint, data, out, cfg: RolloutVideoConfig | None = None,
     clipped = int(np.any((plan < lo) | (plan > hi), axis=1).sum())
     plan = np.clip(plan, lo, hi)
     norm = ActionNormalizer.from_meta(meta)
-    ctx_frames = np.asarray(ep.frames[cfg.start : cfg.start + tc])
+    ctx_frames = np.array(ep.frames[cfg.start : cfg.start + tc])
     ctx_acts = torch.from_numpy(norm.center(true_acts[cfg.start : first]))[None]
     res = model.rollout(
         ctx_frames[None], torch.from_numpy(norm.center(plan))[None],

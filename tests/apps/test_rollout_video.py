@@ -1,0 +1,83 @@
+"""``sampo rollout``: the imagined episode beside the real one (tiny model on a small real PushT
+store): frame count, the strip's panels against an independent rollout, PSNR, actions files."""
+
+from __future__ import annotations
+
+import json
+
+import imageio.v3 as iio
+import numpy as np
+import pytest
+import torch
+
+from sampo.apps.annotate import BAR, enlarge
+from sampo.apps.rollout_video import RolloutVideoConfig, rollout_video
+from sampo.cli import main
+from sampo.control.world_spec import load_world
+from sampo.data.actions import ActionNormalizer
+from sampo.data.store import EpisodeStore
+from sampo.metrics.frames import psnr
+from tests.helpers.shipped import fake_run
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    return fake_run(tmp_path_factory.mktemp("rollout") / "run")
+
+
+def test_rollout_video_matches_an_independent_rollout(run, tmp_path):
+    ckpt, data = run / "world" / "model", run / "data"
+    cfg = RolloutVideoConfig(episode=1, start=2, steps=4, strip=4, scale=2)
+    res = rollout_video(ckpt, data, tmp_path / "r.mp4", cfg)
+    assert res["steps"] == 4 and len(res["psnr"]) == 4
+    assert len(iio.imread(res["video"], plugin="pyav")) == 2 + 4  # context + imagined frames
+    model, tok = load_world(ckpt)
+    store = EpisodeStore.open(data)
+    ep = store.episode(1)
+    norm = ActionNormalizer.from_meta(store.meta)
+    acts = torch.from_numpy(norm.center(np.asarray(ep.actions)))
+    out = model.rollout(np.array(ep.frames[2:4])[None], acts[None, 3:7],
+                        context_actions=acts[None, 2:3], tokenizer=tok, seed=0)  # fmt: skip
+    pred = out.frames[0].clamp(0, 1)
+    real = torch.from_numpy(np.asarray(ep.frames[4:8])).permute(0, 3, 1, 2)
+    assert np.allclose(res["psnr"], psnr(pred, real).numpy(), atol=1e-3)
+    strip = iio.imread(res["strip"])
+    h = 64 * 2 + BAR
+    first_imagined = strip[h + 4 + BAR : h + 4 + h, : 64 * 2]  # second row, first panel
+    want = enlarge((pred[0] * 255).round().byte().permute(1, 2, 0).numpy(), 2)
+    assert np.array_equal(first_imagined, want)
+
+
+def test_rollout_command_with_an_actions_file(run, tmp_path, capsys):
+    actions = tmp_path / "a.json"
+    actions.write_text(json.dumps({"actions": [[50.0, 0.0]] * 3 + [[500.0, 0.0]]}))
+    out_file = str(tmp_path / "v.mp4")
+    rc = main(["rollout", str(run / "world" / "model"), "--data", str(run / "data"),
+               "--episode", "0", "--out", out_file, "--actions", str(actions)])  # fmt: skip
+    assert rc == 0
+    assert (tmp_path / "v.mp4").exists() and (tmp_path / "v.png").exists()
+    out = capsys.readouterr().out
+    assert '"clipped_actions": 1' in out and "over 4 frames" in out
+
+
+@pytest.mark.parametrize(
+    "content, error",
+    [
+        ("[[1, 2, 3]]", "shape"),
+        ("[[1, NaN]]", "NaN or inf"),
+        ("{nope", "unreadable actions"),
+    ],
+)
+def test_bad_actions_files_are_named(run, tmp_path, capsys, content, error):
+    f = tmp_path / "a.json"
+    f.write_text(content)
+    rc = main(["rollout", str(run / "world" / "model"), "--data", str(run / "data"),
+               "--out", str(tmp_path / "v.mp4"), "--actions", str(f)])  # fmt: skip
+    err = capsys.readouterr().err
+    assert rc == 2 and str(f) in err and error in err
+
+
+def test_rollout_refuses_a_missing_episode(run, tmp_path, capsys):
+    rc = main(["rollout", str(run / "world" / "model"), "--data", str(run / "data"),
+               "--episode", "99", "--out", str(tmp_path / "v.mp4")])  # fmt: skip
+    assert rc == 2 and "no episode 99" in capsys.readouterr().err

@@ -1,0 +1,52 @@
+"""The model shipped inside the package (src/sampo/pretrained_models/pusht): it loads through
+``sampo.pretrained``, its files and weights match its card's fingerprints, it stays within the
+size limit, and it still follows actions: CF Acc above 80 % on PushT windows collected here,
+afresh, from seeds the training data never used."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+import sampo
+from sampo.control.pretrained import available, shipped_dir, world_fingerprint
+from sampo.core.io import file_sha256
+
+MAX_BYTES = 10_000_000
+HELD_OUT_SEED = 20261216  # the quickstart's data is seed 0
+
+
+@pytest.fixture(scope="module")
+def shipped():
+    if "pusht" not in available():
+        pytest.fail("no shipped pusht model: run scripts/ship_pretrained.py on a quickstart run")
+    return sampo.pretrained("pusht")
+
+
+def test_shipped_model_matches_its_card(shipped):
+    card, d = shipped.card, shipped_dir("pusht")
+    fp = card["fingerprint"]
+    assert world_fingerprint(shipped.model) == fp["world_model"]
+    assert shipped.tokenizer.fingerprint() == fp["tokenizer"]
+    for name, sha in fp["files"].items():
+        assert file_sha256(d / name) == sha, name
+    assert sum(p.stat().st_size for p in d.rglob("*") if p.is_file()) <= MAX_BYTES
+    for key in ("command", "commit", "preset", "data", "training", "metrics", "precision_check"):
+        assert card.get(key) is not None, key
+    assert card["data"]["collect"]["seed"] == 0
+
+
+@pytest.mark.slow
+def test_shipped_model_follows_actions_on_fresh_pusht_windows(shipped, tmp_path):
+    from sampo.data.pusht import CollectConfig, collect_pusht
+    from sampo.data.store import EpisodeStore
+    from sampo.world.checks import WorldEval
+
+    cfg = CollectConfig(episodes=6, steps=32, seed=HELD_OUT_SEED, workers=0)
+    collect_pusht(tmp_path / "fresh", cfg, progress=False)
+    store = EpisodeStore.open(tmp_path / "fresh")
+    checks = WorldEval(store, shipped.tokenizer, None, 2, 1, clips=128)
+    with torch.no_grad():
+        m = checks.eval_fn(shipped.model, 0)
+    print(f"CF Acc on fresh PushT windows: {m['val_cf_acc']:.1f} %")
+    assert m["val_cf_acc"] > 80.0
