@@ -163,3 +163,22 @@ def test_server_refuses_other_origins_floods_and_oversized_messages(world):
             await client.close()
 
     asyncio.run(go())
+
+
+def test_other_action_spaces_play_from_held_out_episodes(tmp_path):
+    from tests.helpers.task_world import tiny_world
+
+    model, tok, store = tiny_world(tmp_path)
+    model.save_pretrained(tmp_path / "ckpt", tokenizer=tok)
+    with pytest.raises(ValueError, match="--data"):
+        load_play_world(tmp_path / "ckpt")
+    w = load_play_world(tmp_path / "ckpt", store.root)
+    spec = w.spec()
+    assert spec["mode"] == "actions" and not spec["real_available"] and spec["high"] == [2.0, 2.0]
+    s = PlaySession(w, real=True)
+    r = s.reset(seed=1)
+    assert r.real is None and s.sim is None
+    r = s.step(values=[1.5, -0.5])
+    assert r.step == 1 and r.imagined.shape == (64, 64, 3) and list(r.action) == [1.5, -0.5]
+    with pytest.raises(BadMessage, match="not PushT targets"):
+        parse('{"type": "target", "x": 1, "y": 1}', spec["low"], spec["high"], w.pusht)

@@ -47,6 +47,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         default=0.0,
         help="cap on frames per second (default: 0, as fast as the model runs)",
     )
+    p.add_argument(
+        "--agent",
+        choices=("detector", "head"),
+        default="detector",
+        help="PushT: read the agent's position from the imagined frame with the "
+        "detector (default) or the proprioception head",
+    )
     p.add_argument("--no-real", action="store_true", help="no real simulator beside the model")
     p.add_argument(
         "--idle",
@@ -68,7 +75,7 @@ def cmd_play(args: argparse.Namespace) -> int:
     if args.threads < 1 or args.max_fps < 0 or args.idle <= 0:
         raise ValueError("--threads must be >= 1, --max-fps >= 0 and --idle > 0")
     torch.set_num_threads(args.threads)
-    world = load_play_world(args.checkpoint, args.data, args.ode_steps, args.dtype)
+    world = load_play_world(args.checkpoint, args.data, args.ode_steps, args.dtype, args.agent)
     serve(world, args.host, args.port, real=not args.no_real, max_fps=args.max_fps,
           idle_s=args.idle)  # fmt: skip
     return 0

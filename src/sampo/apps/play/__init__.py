@@ -11,7 +11,8 @@ from sampo.apps.play.session import PlaySession, PlayWorld
 __all__ = ["PlaySession", "PlayWorld", "load_play_world", "serve"]
 
 
-def load_play_world(checkpoint=None, data=None, ode_steps=None, dtype=None) -> PlayWorld:
+def load_play_world(checkpoint=None, data=None, ode_steps=None, dtype=None,
+                    agent: str = "detector") -> PlayWorld:  # fmt: skip
     """The model of ``checkpoint`` (default: the shipped one, see
     :func:`sampo.control.pretrained.resolve_checkpoint`) with the dataset it plays in: the
     shipped model's own metadata, or the episode store ``data`` (needed for a checkpoint that
@@ -33,7 +34,9 @@ def load_play_world(checkpoint=None, data=None, ode_steps=None, dtype=None) -> P
     name = (
         Path(ckpt).name if checkpoint is None or str(checkpoint).startswith("pretrained:") else ""
     )
-    w = PlayWorld(model, tok, meta, store, mean, std, list(ode_steps or []), dtype, name)
+    if agent not in ("detector", "head"):
+        raise ValueError(f"--agent: must be detector or head, got {agent!r}")
+    w = PlayWorld(model, tok, meta, store, mean, std, list(ode_steps or []), dtype, name, agent)
     if not w.pusht and store is None:
         raise ValueError("--data: a model outside PushT starts from held-out episodes; give them")
     return w

@@ -7,11 +7,12 @@ simulator driven by the same actions beside it.
 
 On PushT (a dataset collected by :mod:`sampo.data.pusht`: actions ``a_t = target_t - agent_t``
 in world units) the person gives a target point; the action is ``clip(target - agent)`` with the
-agent's position read from the imagined frame by the proprioception head (or, for a model
-without one, by :mod:`sampo.data.pusht_detect`). A reset starts from the real simulator: its
-seeded initial frame and one held step are the context. The real simulator executes the same
-action from its own agent position. Other action spaces take the action values directly; a reset
-starts from a held-out episode of the store given with ``--data``.
+agent's position read from the imagined frame by :mod:`sampo.data.pusht_detect` (what the person
+sees; measured closer to the truth than the proprioception head, see docs/play.md), or by the
+proprioception head (``agent="head"``), each the other's fallback. A reset starts from the real
+simulator: its seeded initial frame and one held step are the context. The real simulator
+executes the same action from its own agent position. Other action spaces take the action
+values directly; a reset starts from a held-out episode of the store given with ``--data``.
 """
 
 from __future__ import annotations
@@ -43,6 +44,7 @@ class PlayWorld:
     ode_steps: list[int] = field(default_factory=list)
     dtype: str | None = None
     name: str = ""
+    agent: str = "detector"  # where the PushT agent position comes from: detector | head
     lock: threading.Lock = field(default_factory=threading.Lock)  # one model step at a time
 
     @property
@@ -166,13 +168,20 @@ class PlaySession:
         return self.last
 
     def _update_agent(self, frame: np.ndarray, info: dict) -> None:
-        pos = info.get("proprio")
-        if pos is None or not np.isfinite(pos).all():
-            from sampo.data.pusht_detect import detect
+        """The agent's position for the next action: read from the imagined frame (the detector,
+        or the proprioception head with ``agent="head"``), the other source when the first has
+        none, else the last known."""
+        from sampo.data.pusht_detect import detect
 
-            pos = detect(frame).agent
-        if np.isfinite(pos).all():
-            self.agent = np.clip(np.asarray(pos, np.float64), 0.0, WORLD)
+        head = info.get("proprio")
+        found = [lambda: detect(frame).agent, lambda: head]
+        if self.world.agent == "head":
+            found.reverse()
+        for get in found:
+            pos = get()
+            if pos is not None and np.isfinite(pos).all():
+                self.agent = np.clip(np.asarray(pos, np.float64), 0.0, WORLD)
+                return
 
     def _real_step(self, a: np.ndarray) -> np.ndarray | None:
         if self.sim is None:
