@@ -35,6 +35,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--command", help="command that trained it (default: sampo quickstart --out RUN)"
     )
+    p.add_argument("--note", help="a remark for the card (e.g. how the preset was changed)")
     p.add_argument("--clips", type=int, default=256, help="test windows of the precision check")
     p.add_argument("--replace", action="store_true", help="replace a shipped model with better CF")
     p.add_argument(
@@ -49,7 +50,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     commit = args.commit or git_head(Path(args.source or Path(__file__).parent))
     try:
-        card = ship_run(run, args.name, args.dest, commit, args.command, args.clips, args.replace)
+        card = ship_run(run, args.name, args.dest, commit, args.command, args.clips, args.replace,
+                        note=args.note)  # fmt: skip
     except (FileNotFoundError, ValueError) as exc:
         print(f"ship_pretrained: error: {exc}", file=sys.stderr)
         return 2

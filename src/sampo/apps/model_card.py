@@ -34,7 +34,8 @@ def render_card(card: dict[str, Any]) -> str:
         f"- command: `{card['command']}`",
         f"- commit: `{card['commit']}`; sampo {card['sampo_version']}, "
         f"torch {card['torch_version']}",
-        f"- preset: `{card.get('preset')}`; shipped {card['shipped_at']}",
+        f"- preset: `{card.get('preset')}`; shipped {card['shipped_at']}"
+        + (f"\n- note: {card['note']}" if card.get("note") else ""),
         f"- data: {data['source']}, {data['episodes']} episodes / {data['frames']} frames "
         f"({', '.join(f'{k} {v}' for k, v in data['splits'].items())}), collection seed "
         f"{collect.get('seed')}, {collect.get('steps')} steps per episode, "

@@ -117,12 +117,16 @@ def _run_facts(run: Path) -> dict[str, Any]:
 
     qs = read_json(run / "quickstart.json", "quickstart summary")
     ev = read_json(run / "eval" / "metrics.json", "evaluation metrics")
-    cfg_path = run / "world" / "config.yaml"
-    cfg = yaml.safe_load(cfg_path.read_text()) if cfg_path.exists() else {}
+
+    def config(path: Path) -> dict:
+        return (yaml.safe_load(path.read_text()) or {}) if path.exists() else {}
+
+    cfg = config(run / "world" / "config.yaml")
     for key in ("tokenizer", "world", "seconds"):
         if not isinstance(qs.get(key), dict):
             raise ValueError(f"{run / 'quickstart.json'}: missing field {key!r} (run unfinished?)")
-    return {"quickstart": qs, "eval": ev, "config": cfg or {}}
+    return {"quickstart": qs, "eval": ev, "config": cfg,
+            "tokenizer_config": config(run / "tokenizer" / "config.yaml")}  # fmt: skip
 
 
 def build_card(run: Path, facts: dict, store, extra: dict) -> dict[str, Any]:
@@ -166,6 +170,8 @@ def build_card(run: Path, facts: dict, store, extra: dict) -> dict[str, Any]:
             "tokenizer_val_psnr": tok.get("psnr"),
             "tokenizer_val_ssim": tok.get("ssim"),
         },
+        "note": extra.get("note"),
+        "config": {"tokenizer": facts["tokenizer_config"], "world": facts["config"]},
         "precision_check": extra["precision_check"],
         "storage": extra["storage"],
         "fingerprint": extra["fingerprint"],
@@ -182,6 +188,7 @@ def ship_run(
     replace: bool = False,
     max_bytes: int = MAX_BYTES,
     log=print,
+    note: str | None = None,
 ) -> dict[str, Any]:
     """Pack ``run`` into ``dest_root/name`` (default: the package's folder); returns the card."""
     from sampo.apps.model_card import render_card
@@ -245,7 +252,7 @@ def ship_run(
     }
     extra = {"name": name, "commit": commit or "unknown", "precision_check": check,
              "command": command or f"sampo quickstart --out {run}", "storage": storage,
-             "fingerprint": fingerprint}  # fmt: skip
+             "fingerprint": fingerprint, "note": note}  # fmt: skip
     card = build_card(run, facts, store, extra)
     atomic_write_json(tmp / CARD_FILE, card)
     atomic_write_text(tmp / CARD_MD, render_card(card))
