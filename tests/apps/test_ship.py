@@ -44,6 +44,9 @@ def test_shipped_folder_is_compressed_half_precision_with_a_card(shipped):
     assert on_disk == card
     assert card["data"]["collect"]["seed"] == 0 and card["preset"] == "pusht-quick"
     assert card["training"]["world_steps"] == 3 and card["metrics"]["eval"]["cf_acc"] == 85.0
+    # the tiny model's own [2, 2, 2, 2] has no cheaper candidate: play keeps it
+    assert set(card["ode_steps_check"]["checks"]) == {"2,2,2,2", "4,4,3,3"}
+    assert card["play"]["ode_steps"] == [2, 2, 2, 2]
     for key in ("float32", "float16_stored"):
         assert np.isfinite(card["precision_check"][key]["tokenizer_psnr"])
     cards = ("card.json", "MODEL_CARD.md")

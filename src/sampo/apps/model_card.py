@@ -72,6 +72,24 @@ def render_card(card: dict[str, Any]) -> str:
             f"| {key} | {_fmt(r.get('tokenizer_psnr'))} | {_fmt(r.get('cf_acc'))} | "
             f"{_fmt(r.get('psnr'))} |"
         )
+    ode = card.get("ode_steps_check") or {}
+    if ode:
+        tol = ode.get("tolerance") or {}
+        lines += [
+            "",
+            "## ODE steps",
+            "",
+            "One-step checks with fewer ODE steps per scale (the stored weights); `sampo play` "
+            f"uses {ode.get('play_ode_steps')}: the fewest whose CF Acc stays within "
+            f"{tol.get('cf_acc_points')} points and one-step PSNR within {tol.get('psnr_db')} dB "
+            "of the model's own.",
+            "",
+            "| ODE steps | one-step CF Acc (%) | one-step PSNR (dB) | moving windows (dB) |",
+            "|---|---|---|---|",
+        ]
+        for key, r in (ode.get("checks") or {}).items():
+            lines.append(f"| {key} | {_fmt(r.get('cf_acc'))} | {_fmt(r.get('psnr'))} | "
+                         f"{_fmt(r.get('psnr_moving'))} |")  # fmt: skip
     fp = card["fingerprint"]
     lines += [
         "",

@@ -45,6 +45,8 @@ from sampo.control.pretrained import (
 from sampo.core.io import XZ_SUFFIX, atomic_write_json, atomic_write_text, file_sha256, read_json
 
 MAX_BYTES = 10_000_000
+ODE_CANDIDATES = [[4, 4, 3, 3], [2, 2, 2, 2]]
+ODE_TOLERANCE = (1.0, 0.1)  # CF Acc points, one-step PSNR dB
 METRIC_KEYS = ("cf_acc", "aa_cos", "noop_res", "drift_100", "psnr", "ssim", "lpips", "fvd")
 
 
@@ -103,6 +105,33 @@ def one_step(store, model, tokenizer, context: int, cf_chunk: int, clips: int) -
         m = checks.eval_fn(model, 0)
     keep = ("val_cf_acc", "val_psnr", "val_psnr_moving", "val_copy_last_psnr_moving")
     return {k.removeprefix("val_"): round(float(m[k]), 4) for k in keep if k in m}
+
+
+def fewer_ode_steps(store, model, tok, context: int, cf_chunk: int, clips: int,
+                    candidates: list[list[int]]) -> dict:  # fmt: skip
+    """The one-step checks with fewer ODE steps per scale (``sampo play`` runs faster with
+    them), and the fewest steps whose CF Acc and one-step PSNR stay within ``ODE_TOLERANCE`` of
+    the model's own: the setting ``sampo play`` uses by default."""
+    own = list(model.cfg.ode_steps)
+    rows = {}
+    try:
+        for steps in [own, *candidates]:
+            model.cfg.ode_steps = list(steps)
+            rows[",".join(map(str, steps))] = one_step(store, model, tok, context, cf_chunk, clips)
+    finally:
+        model.cfg.ode_steps = own
+    base = rows[",".join(map(str, own))]
+    play = own
+    for steps in sorted(candidates, key=sum):
+        r = rows[",".join(map(str, steps))]
+        ok_cf = (
+            base.get("cf_acc") is None or r.get("cf_acc", -1) >= base["cf_acc"] - ODE_TOLERANCE[0]
+        )
+        if ok_cf and r["psnr"] >= base["psnr"] - ODE_TOLERANCE[1] and sum(steps) < sum(play):
+            play = list(steps)
+            break
+    return {"checks": rows, "tolerance": {"cf_acc_points": ODE_TOLERANCE[0],
+            "psnr_db": ODE_TOLERANCE[1]}, "play_ode_steps": play}  # fmt: skip
 
 
 def _test_frames(store, limit: int = 1024) -> np.ndarray:
@@ -173,6 +202,8 @@ def build_card(run: Path, facts: dict, store, extra: dict) -> dict[str, Any]:
         "note": extra.get("note"),
         "config": {"tokenizer": facts["tokenizer_config"], "world": facts["config"]},
         "precision_check": extra["precision_check"],
+        "ode_steps_check": extra["ode_steps_check"],
+        "play": {"ode_steps": extra["ode_steps_check"]["play_ode_steps"]},
         "storage": extra["storage"],
         "fingerprint": extra["fingerprint"],
     }
@@ -224,6 +255,9 @@ def ship_run(
     log("[ship] float16-stored weights: the same checks")
     check["float16_stored"] = {"tokenizer_psnr": round(tokenizer_psnr(tok, frames), 4),
                                **one_step(store, model, tok, context, cf_chunk, clips)}  # fmt: skip
+    candidates = [c for c in ODE_CANDIDATES if len(c) == len(model.cfg.ode_steps)]
+    log(f"[ship] fewer ODE steps for sampo play: {candidates}")
+    ode = fewer_ode_steps(store, model, tok, context, cf_chunk, clips, candidates)
     check["seconds"] = round(time.time() - t0, 1)
 
     tmp = dest.parent / f".{name}.tmp-{os.getpid()}"
@@ -252,7 +286,7 @@ def ship_run(
     }
     extra = {"name": name, "commit": commit or "unknown", "precision_check": check,
              "command": command or f"sampo quickstart --out {run}", "storage": storage,
-             "fingerprint": fingerprint, "note": note}  # fmt: skip
+             "fingerprint": fingerprint, "note": note, "ode_steps_check": ode}  # fmt: skip
     card = build_card(run, facts, store, extra)
     atomic_write_json(tmp / CARD_FILE, card)
     atomic_write_text(tmp / CARD_MD, render_card(card))
