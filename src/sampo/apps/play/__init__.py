@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import ipaddress
 import socket
 from pathlib import Path
 
@@ -68,4 +69,6 @@ def serve(world: PlayWorld, host: str = "127.0.0.1", port: int = 8765, **options
     h, p = sock.getsockname()[:2]
     shown = f"[{h}]" if ":" in h else h
     print(f"sampo play: serving http://{shown}:{p}/  (Ctrl-C stops)", flush=True)
+    if not ipaddress.ip_address(h).is_loopback:
+        print(f"sampo play: warning: {h} is reachable from other machines", flush=True)
     web.run_app(make_app(world, **options), sock=sock, print=None, access_log=None)
