@@ -81,15 +81,16 @@ def render_card(card: dict[str, Any]) -> str:
             "",
             "One-step checks with fewer ODE steps per scale (the stored weights); `sampo play` "
             f"uses {ode.get('play_ode_steps')}: the fewest whose CF Acc stays within "
-            f"{tol.get('cf_acc_points')} points and one-step PSNR within {tol.get('psnr_db')} dB "
-            "of the model's own.",
+            f"{tol.get('cf_acc_points')} points and one-step and 8-step rollout PSNR within "
+            f"{tol.get('psnr_db')} dB of the model's own.",
             "",
-            "| ODE steps | one-step CF Acc (%) | one-step PSNR (dB) | moving windows (dB) |",
-            "|---|---|---|---|",
+            "| ODE steps | one-step CF Acc (%) | one-step PSNR (dB) | moving windows (dB) | "
+            "8-step rollout PSNR (dB) |",
+            "|---|---|---|---|---|",
         ]
         for key, r in (ode.get("checks") or {}).items():
-            lines.append(f"| {key} | {_fmt(r.get('cf_acc'))} | {_fmt(r.get('psnr'))} | "
-                         f"{_fmt(r.get('psnr_moving'))} |")  # fmt: skip
+            cells = [r.get(k) for k in ("cf_acc", "psnr", "psnr_moving", "rollout8_psnr")]
+            lines.append(f"| {key} | " + " | ".join(_fmt(c) for c in cells) + " |")
     fp = card["fingerprint"]
     lines += [
         "",

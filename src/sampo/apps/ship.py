@@ -107,17 +107,41 @@ def one_step(store, model, tokenizer, context: int, cf_chunk: int, clips: int) -
     return {k.removeprefix("val_"): round(float(m[k]), 4) for k in keep if k in m}
 
 
+def rollout_psnr(store, model, tok, context: int, horizon: int = 8, clips: int = 48) -> float:
+    """Mean PSNR (dB) of ``horizon``-step rollouts under the true actions of ``clips`` test
+    windows (decoded, against the real frames)."""
+    from sampo.core.indexing import spread
+    from sampo.data.windows import WindowDataset
+    from sampo.metrics.frames import psnr
+
+    ds = WindowDataset(store, "test", context, horizon)
+    items = [ds[i] for i in spread(list(range(len(ds))), clips)]
+    if not items:
+        return float("nan")
+    frames = torch.stack([it["frames"] for it in items])
+    acts = torch.stack([it["actions"] for it in items])
+    with torch.no_grad():
+        out = model.rollout(frames[:, :context].numpy(), acts[:, context - 1 :],
+                            context_actions=acts[:, : context - 1] if context > 1 else None,
+                            tokenizer=tok, seed=0)  # fmt: skip
+    truth = frames[:, context:].permute(0, 1, 4, 2, 3)
+    return round(float(psnr(out.frames.clamp(0, 1), truth).mean()), 4)
+
+
 def fewer_ode_steps(store, model, tok, context: int, cf_chunk: int, clips: int,
                     candidates: list[list[int]]) -> dict:  # fmt: skip
-    """The one-step checks with fewer ODE steps per scale (``sampo play`` runs faster with
-    them), and the fewest steps whose CF Acc and one-step PSNR stay within ``ODE_TOLERANCE`` of
-    the model's own: the setting ``sampo play`` uses by default."""
+    """The one-step checks and 8-step rollout PSNR with fewer ODE steps per scale (``sampo play``
+    runs faster with them), and the fewest steps whose CF Acc, one-step PSNR and rollout PSNR
+    stay within ``ODE_TOLERANCE`` of the model's own: the setting ``sampo play`` uses by
+    default."""
     own = list(model.cfg.ode_steps)
     rows = {}
     try:
         for steps in [own, *candidates]:
             model.cfg.ode_steps = list(steps)
-            rows[",".join(map(str, steps))] = one_step(store, model, tok, context, cf_chunk, clips)
+            r = one_step(store, model, tok, context, cf_chunk, clips)
+            r["rollout8_psnr"] = rollout_psnr(store, model, tok, context)
+            rows[",".join(map(str, steps))] = r
     finally:
         model.cfg.ode_steps = own
     base = rows[",".join(map(str, own))]
@@ -127,7 +151,11 @@ def fewer_ode_steps(store, model, tok, context: int, cf_chunk: int, clips: int,
         ok_cf = (
             base.get("cf_acc") is None or r.get("cf_acc", -1) >= base["cf_acc"] - ODE_TOLERANCE[0]
         )
-        if ok_cf and r["psnr"] >= base["psnr"] - ODE_TOLERANCE[1] and sum(steps) < sum(play):
+        tol = ODE_TOLERANCE[1]
+        ok_db = r["psnr"] >= base["psnr"] - tol and not (
+            r["rollout8_psnr"] < base["rollout8_psnr"] - tol
+        )
+        if ok_cf and ok_db and sum(steps) < sum(play):
             play = list(steps)
             break
     return {"checks": rows, "tolerance": {"cf_acc_points": ODE_TOLERANCE[0],
