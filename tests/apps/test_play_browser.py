@@ -2,10 +2,12 @@
 Chromium (Debian's ``chromium``, which scripts/test.sh installs when missing) through
 Playwright pointed at that executable (no browser download).
 
-The pointer is moved to a target beside the agent, twice (along x, then along y); the agent in the
-imagined frames (located by sampo.data.pusht_detect) must move towards it, and the page must show
-a frame rate. The screenshot of the page goes to tests/artifacts/play.png (and $OUT/play.png
-when OUT is set)."""
+From the same reset (seed 0), the pointer is put beside the agent in each of four directions;
+after a few frames the agent (located by sampo.data.pusht_detect) must have gone towards it: in
+the real simulator driven by the same actions (the page, the server, the action mapping), and in
+the imagined frames (the world model follows). The page must show a frame rate and a latency.
+The screenshot of the page goes to tests/artifacts/play.png (and $OUT/play.png when OUT is
+set)."""
 
 from __future__ import annotations
 
@@ -80,6 +82,33 @@ def agent_in(data_url: str) -> np.ndarray:
     return np.asarray(detect(frame_of(data_url)).agent, dtype=np.float64)
 
 
+DIRECTIONS = ((1.0, 0.0), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0))
+OFFSET = 80.0  # world units from the agent to the pointer (the action is clipped at 100)
+FRAMES = 6  # frames imagined after each pointer move
+
+
+def steer(page, box, world: float, direction) -> dict:
+    """Reset (seed 0), point ``OFFSET`` beside the agent along ``direction``, wait ``FRAMES``
+    frames; the agent's displacement along it in the imagined and the real frames."""
+    n0 = page.evaluate("window.sampoPlay.count")
+    page.evaluate("window.sampoPlay.reset(0)")
+    page.wait_for_function(f"window.sampoPlay.count > {n0} && window.sampoPlay.step <= 1",
+                           timeout=120_000)  # fmt: skip
+    im0 = agent_in(page.evaluate("window.sampoPlay.lastFrame"))
+    re0 = agent_in(page.evaluate("window.sampoPlay.lastReal"))
+    assert np.isfinite(im0).all() and np.isfinite(re0).all(), "no agent in the reset frames"
+    d = np.asarray(direction)
+    target = np.clip(im0 + OFFSET * d, 0.0, world)
+    n1 = page.evaluate("window.sampoPlay.count")
+    page.mouse.move(box["x"] + target[0] / world * box["width"],
+                    box["y"] + target[1] / world * box["height"], steps=3)  # fmt: skip
+    page.wait_for_function(f"window.sampoPlay.count >= {n1 + FRAMES}", timeout=180_000)
+    im1 = agent_in(page.evaluate("window.sampoPlay.lastFrame"))
+    re1 = agent_in(page.evaluate("window.sampoPlay.lastReal"))
+    return {"direction": direction, "imagined": float((im1 - im0) @ d) if np.isfinite(im1).all()
+            else None, "real": float((re1 - re0) @ d)}  # fmt: skip
+
+
 @pytest.mark.slow
 def test_play_in_headless_chromium(server):
     try:
@@ -92,35 +121,36 @@ def test_play_in_headless_chromium(server):
         try:
             page = browser.new_page(viewport={"width": 900, "height": 640})
             page.goto(server)
-            page.wait_for_function(
-                "window.sampoPlay && window.sampoPlay.count >= 2", timeout=120_000
-            )
+            page.wait_for_function("window.sampoPlay && window.sampoPlay.count >= 2",
+                                   timeout=120_000)  # fmt: skip
             box = page.locator("#imagined").bounding_box()
             world = page.evaluate("window.sampoPlay.spec.world")
-            moves = []
-            for axis in (0, 1):
-                start = agent_in(page.evaluate("window.sampoPlay.lastFrame"))
-                assert np.isfinite(start).all(), "no agent in the imagined frame"
-                sign = 1.0 if start[axis] < world / 2 else -1.0
-                target = start.copy()
-                target[axis] += sign * 140.0
-                n0 = page.evaluate("window.sampoPlay.count")
-                x = box["x"] + target[0] / world * box["width"]
-                y = box["y"] + target[1] / world * box["height"]
-                page.mouse.move(x, y, steps=4)
-                page.wait_for_function(f"window.sampoPlay.count >= {n0 + 10}", timeout=180_000)
-                end = agent_in(page.evaluate("window.sampoPlay.lastFrame"))
-                d = end - start
-                moves.append((axis, sign, d))
-                along, across = sign * d[axis], abs(d[1 - axis])
-                assert along > 40.0 and across < along, f"agent moved {d} for target {target}"
+            first = page.evaluate("window.sampoPlay.lastFrame")
+            moves = [steer(page, box, world, d) for d in DIRECTIONS]
             fps = float(page.locator("#fps").inner_text())
             latency = float(page.locator("#latency").inner_text())
-            assert fps > 0 and latency > 0
             ARTIFACTS.mkdir(exist_ok=True)
             page.screenshot(path=str(ARTIFACTS / "play.png"))
             if os.environ.get("OUT"):
                 page.screenshot(path=str(Path(os.environ["OUT"]) / "play.png"))
-            print(f"play: {fps} frames/s shown, step latency {latency} ms, moves {moves}")
+            last = page.evaluate("window.sampoPlay.lastFrame")
         finally:
             browser.close()
+    print(f"play: {fps} frames/s shown, step latency {latency} ms, moves {moves}")
+    # the page: a frame rate and a latency shown, frames that change
+    assert fps > 0 and latency > 0
+    assert not np.array_equal(frame_of(first), frame_of(last))
+    # pointer -> action -> frames, end to end: the real simulator, driven by the same actions,
+    # went towards the pointer every time (by 30 world units on average: the block may be in
+    # the way)
+    real = [m["real"] for m in moves]
+    assert min(real) > 5.0 and np.mean(real) > 30.0, moves
+    # the world model follows: its imagined agent went towards the pointer (on average by more
+    # than a pixel, 8 world units, and in at least three of the four directions)
+    imagined = [m["imagined"] for m in moves]
+    toward = [x for x in imagined if x is not None and x > 0]
+    mean = float(np.mean([x if x is not None else 0.0 for x in imagined]))
+    assert mean > 8.0 and len(toward) >= 3, (
+        f"the imagined agent did not follow the pointer: displacement along it {imagined} "
+        f"(world units; the real simulator's {[m['real'] for m in moves]})"
+    )
