@@ -130,6 +130,8 @@ def main(argv=None) -> int:
         for st in args.steps:
             steps = None if st == "model" else [int(x) for x in st.split(",")]
             world = load_play_world(args.checkpoint, args.data, steps, dtype)
+            if steps is None:  # the model's own, not a shipped card's play setting
+                world.ode_steps = list(world.model.cfg.ode_steps)
             res = {"dtype": dtype, "ode_steps": steps or list(world.model.cfg.ode_steps),
                    **run(world, args.frames, args.real)}  # fmt: skip
             if store is not None and dtype == args.dtypes[0]:
