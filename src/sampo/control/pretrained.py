@@ -19,7 +19,7 @@ the shipped model when none is given.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -36,8 +36,10 @@ PREFIX = "pretrained:"
 
 
 def world_fingerprint(model) -> str:
-    """A short hash of a world model's config and every weight (as loaded, float32)."""
-    return state_fingerprint(asdict(model.cfg), model.state_dict())
+    """A short hash of every weight of a world model (name, dtype, shape, bytes, as loaded). The
+    config is not hashed here, as options added to ``WorldModelConfig`` later (read as their
+    defaults) would change it: the card pins ``world_model.json`` by its SHA-256 instead."""
+    return state_fingerprint({}, model.state_dict())
 
 
 def available() -> list[str]:
