@@ -7,12 +7,16 @@ measured matmul peak.
   frames/s;
 - mpc: one receding-horizon decision of ``sampo.control.mpc.optimize`` with the world-model
   scorer (reward head), every candidate of an iteration in one latent rollout, nothing decoded:
-  decisions/s, for the CPU defaults (``CPU_DEFAULTS``) at the model's ODE steps and at
-  ``--plan-ode-steps``, and (without ``--quick``) one iteration at VP²'s size (200 x 10).
+  decisions/s and imagined frames/s of this inner loop, for the CPU defaults (``CPU_DEFAULTS``)
+  at the model's ODE steps and at ``--plan-ode-steps``, the same with ``sampo plan``'s default
+  shaped objective (the last frame of every candidate decoded and read by the PushT detector),
+  and (without ``--quick``) one iteration at VP²'s size (200 x 10).
 
 FLOPs are counted by ``torch.utils.flop_counter`` (matmuls and convolutions) on one timed unit;
-the peak is the median of large square matmuls in float32 and bfloat16 on the same threads, so
-``mfu = (FLOPs / s) / peak`` of the dtype the model ran in.
+the peak is the median of large square matmuls in float32 and bfloat16 on the same threads.
+Every row gives its throughput as a fraction of the peak: ``mfu_bf16 = (model FLOPs / s) /
+(bf16 matmul peak FLOPs / s)`` (the imagined frames/s and decisions/s of a row share it: both
+are the row's FLOPs over its time), and ``mfu`` against the peak of the dtype the model ran in.
 
     .venv/bin/python benchmarks/control_speed.py            # ~ minutes on 1 CPU thread
     .venv/bin/python benchmarks/control_speed.py --quick    # seconds: does it run?
@@ -36,6 +40,7 @@ from torch.utils.flop_counter import FlopCounterMode
 
 from sampo.control import CPU_DEFAULTS, WorldModelScorer, WorldModelVectorEnv, optimize
 from sampo.control.mpc import PlannerConfig
+from sampo.control.pusht_score import FrameScore
 from sampo.core.config import load_config
 from sampo.core.io import atomic_write_json
 from sampo.data.actions import ActionNormalizer
@@ -118,7 +123,9 @@ def main(argv: list[str] | None = None) -> dict:
     rows = []
 
     def report(row):
+        row["model_flops_per_s"] = round(row["flops"] / row["seconds"])
         row["mfu"] = round(row["flops"] / row["seconds"] / peak[dtype], 4)
+        row["mfu_bf16"] = round(row["flops"] / row["seconds"] / peak["bfloat16"], 4)
         rows.append(row)
         print({k: v for k, v in row.items() if k != "flops"}, flush=True)
 
@@ -133,14 +140,17 @@ def main(argv: list[str] | None = None) -> dict:
             report({"setting": "env", "envs": n, "steps": env_steps, "seconds": round(sec, 4),
                     "frames_per_s": round(n * env_steps / sec, 2), "flops": flops})  # fmt: skip
         norm = ActionNormalizer.from_meta(meta)
-        plans = [("cpu_defaults", CPU_DEFAULTS, None), ("cpu_defaults", CPU_DEFAULTS, plan_steps)]
+        plans = [("cpu_defaults", CPU_DEFAULTS, None), ("cpu_defaults", CPU_DEFAULTS, plan_steps),
+                 ("cpu_defaults_shaped", CPU_DEFAULTS, plan_steps)]  # fmt: skip
         if not args.quick:
             plans.append(("vp2_one_iteration", PlannerConfig(samples=200, horizon=10,
                                                               iterations=1), None))  # fmt: skip
         else:
-            plans = [("quick", PlannerConfig(samples=4, horizon=2, iterations=1, elites=2), None)]
+            quick = PlannerConfig(samples=4, horizon=2, iterations=1, elites=2)
+            plans = [("quick", quick, None), ("quick_shaped", quick, None)]
         for name, pcfg, steps in plans:
-            scorer = WorldModelScorer(model, tok, norm, steps=steps)
+            kw = {"objective": "frames", "frame_score": FrameScore()} if "shaped" in name else {}
+            scorer = WorldModelScorer(model, tok, norm, steps=steps, **kw)
             scorer.set_context(frames, np.zeros((1, 2), np.float32))
             one = lambda s=scorer, c=pcfg: optimize(s, meta.action_low, meta.action_high, c)  # noqa: E731
             sec, flops = timed(one, 1 if pcfg.samples >= 200 else repeats)

@@ -170,3 +170,56 @@ def test_world_model_scorer_errors(world):
         s(np.zeros((2, 3, 2)))
     with pytest.raises(ValueError, match="uint8 frames"):
         s.set_context(np.zeros((2, 64, 64, 3)))
+
+
+def test_the_current_mean_is_scored_and_the_best_candidate_is_kept():
+    target = np.array([[1.0, 3.0], [-0.5, 8.0], [0.2, 5.0]])
+    seen = []
+
+    def score(a):
+        seen.append(a.copy())
+        return -((a - target) ** 2).sum(axis=(1, 2))
+
+    cfg = PlannerConfig("cem", samples=16, horizon=3, iterations=3, elites=4, execute="best")
+    res = optimize(score, LOW, HIGH, cfg, np.random.default_rng(0), init=target)
+    np.testing.assert_allclose(seen[0][0], target, atol=1e-5)  # candidate 0 is the warm start
+    assert res.score == pytest.approx(0.0, abs=1e-9)  # ... and nothing beats it
+    np.testing.assert_allclose(res.best, target, atol=1e-5)
+    every = np.concatenate([-((c - target) ** 2).sum(axis=(1, 2)) for c in seen])
+    assert res.score == pytest.approx(every.max())  # the best over all iterations
+    with pytest.raises(ConfigError, match="planner.execute"):
+        PlannerConfig(execute="median").validate()
+
+
+def test_frames_objective_decodes_only_the_last_frame_with_the_last_reward(world, monkeypatch):
+    from sampo.tokenizer.autoencoder import to_uint8
+
+    model, tok, store = world
+    norm = ActionNormalizer.from_meta(store.meta)
+    ep = store.episode(2)
+    frames, acts = np.array(ep.frames[0:2]), np.array(ep.actions[0:1])
+    calls = []
+
+    def frame_score(f, r):
+        calls.append((f.shape, f.dtype, np.array(r)))
+        return f.reshape(len(f), -1).mean(1) / 255.0 + r
+
+    scorer = WorldModelScorer(model, tok, norm, objective="frames", frame_score=frame_score,
+                              seed=3)  # fmt: skip
+    scorer.set_context(frames, acts)
+    cands = np.random.default_rng(0).uniform(-2, 2, size=(5, 4, 2)).astype(np.float32)
+    decoded = []
+    orig = tok.decode
+    monkeypatch.setattr(tok, "decode", lambda z: decoded.append(tuple(z.shape)) or orig(z))
+    got = scorer(cands)
+    monkeypatch.undo()
+    assert len(decoded) == 1 and decoded[0][0] == 5  # one batch: the last frame of each
+    assert calls[0][0] == (5, 64, 64, 3) and calls[0][1] == np.uint8
+    res = rollout(model, frames[None], torch.from_numpy(norm.center(cands)),
+                  context_actions=torch.from_numpy(norm.center(acts))[None], tokenizer=tok,
+                  seed=3, shared_noise=True)  # fmt: skip
+    last = to_uint8(res.frames[:, -1])
+    want = last.reshape(5, -1).mean(1) / 255.0 + res.rewards[:, -1].numpy()
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
+    with pytest.raises(ValueError, match="frame_score"):
+        WorldModelScorer(model, tok, norm, objective="frames")

@@ -1,14 +1,14 @@
-"""Real gym-pusht episodes: chunked runs, state cloning, CEM, the oracle MPC, graded policies."""
+"""Real gym-pusht episodes: chunked runs, state cloning, the oracle MPC, graded policies."""
 
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
-from sampo.control.cem import CEMConfig, cem
-from sampo.control.oracle_mpc import OracleConfig, OracleMPC, pose_distance
+from sampo.control.oracle_mpc import ORACLE_DEFAULTS, OracleConfig, OracleMPC, pose_distance
 from sampo.control.pusht_policies import PolicyConfig, make_camera_policy
 from sampo.control.real_sim import (
     RealSimConfig,
@@ -89,22 +89,6 @@ def test_run_episode_records_a_reproducible_chunked_run():
         run_episode(bad, env, 5, es, ps)
 
 
-def test_cem_finds_the_optimum_of_a_known_objective():
-    target = np.array([[0.3, -0.2], [0.1, 0.4], [-0.5, 0.0]])
-    res = cem(
-        lambda c: -((c - target) ** 2).sum(axis=(1, 2)),
-        np.zeros((3, 2)),
-        -np.ones(2),
-        np.ones(2),
-        np.random.default_rng(0),
-        CEMConfig(samples=64, iterations=12, elites=8, init_std=0.3),
-    )
-    np.testing.assert_allclose(res.best, target, atol=0.05)
-    assert res.evaluations == 64 * 12
-    with pytest.raises(ValueError, match="elites"):
-        CEMConfig(elites=0).validate()
-
-
 # near the goal, shifted and turned: short episodes can show progress
 SCENES = [
     (np.array([120.0, 400.0]), np.array([300.0, 230.0, np.pi / 4 + 0.6])),
@@ -116,7 +100,9 @@ def test_oracle_mpc_beats_random_on_final_coverage():
     """Measured (lightly loaded machine, 32 samples x 2 iterations, H = 8): oracle 0.69 / 0.94
     final coverage after 24 steps from 0.19 / 0.24, random 0.19 / 0.24."""
     env = make_env(64)
-    oracle = OracleMPC(OracleConfig(cem=CEMConfig(samples=32, iterations=2, elites=4)))
+    oracle = OracleMPC(
+        OracleConfig(planner=replace(ORACLE_DEFAULTS, samples=32, iterations=2, elites=4))
+    )
     rand = make_camera_policy("random")
     t0 = time.time()
     fo = [

@@ -36,6 +36,7 @@ COMMAND_MODULES = [
     "metrics",
     "quickstart",
     "reproduce",
+    "control",
 ]
 
 

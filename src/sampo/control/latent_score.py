@@ -7,7 +7,11 @@ them without decoding a frame:
 
 - ``objective="reward"``: the reward head's discounted return, eq. 27;
 - ``objective="goal"``: minus the mean squared distance between the last predicted base latent
-  f^0 (which holds every scale, eq. 3) and the goal image's.
+  f^0 (which holds every scale, eq. 3) and the goal image's;
+- ``objective="frames"``: ``frame_score(frames, rewards)`` of the decoded LAST predicted frame
+  of every candidate (only that one is decoded, in one batch) and the reward head's reward at
+  that step (None without a reward head), e.g. the shaped PushT score read by the detector
+  (:class:`sampo.control.pusht_score.FrameScore`).
 """
 
 from __future__ import annotations
@@ -16,9 +20,10 @@ import numpy as np
 import torch
 
 from sampo.data.actions import ActionNormalizer
+from sampo.tokenizer.autoencoder import to_uint8
 from sampo.world.rollout import encode_context, rollout
 
-OBJECTIVES = ("reward", "goal")
+OBJECTIVES = ("reward", "goal", "frames")
 
 
 class WorldModelScorer:
@@ -29,7 +34,8 @@ class WorldModelScorer:
 
     def __init__(self, model, tokenizer, normalizer: ActionNormalizer, objective: str = "reward",
                  gamma: float = 1.0, goal=None, steps=None, seed: int = 0,
-                 max_batch: int | None = None, dtype: str | None = None) -> None:  # fmt: skip
+                 max_batch: int | None = None, dtype: str | None = None,
+                 frame_score=None) -> None:  # fmt: skip
         if objective not in OBJECTIVES:
             raise ValueError(f"objective: must be one of {'|'.join(OBJECTIVES)}, got {objective!r}")
         if not model.cfg.action_conditioned:
@@ -38,7 +44,10 @@ class WorldModelScorer:
             raise ValueError(
                 "objective=reward needs a reward head (model.reward_head=true); use objective=goal"
             )
+        if objective == "frames" and not callable(frame_score):
+            raise ValueError("objective=frames needs frame_score(frames, rewards) -> (N,)")
         self.model, self.tokenizer, self.normalizer = model.eval(), tokenizer, normalizer
+        self.frame_score = frame_score
         self.objective, self.gamma, self.steps, self.seed = objective, float(gamma), steps, seed
         self.max_batch, self.dtype = max_batch, dtype
         self._ctx: list[torch.Tensor] | None = None
@@ -94,4 +103,8 @@ class WorldModelScorer:
             disc = self.gamma ** torch.arange(res.rewards.shape[1], dtype=torch.float32)
             return (res.rewards.float() * disc).sum(1).cpu().numpy()
         last = res.latents[-1][:, -1].float()
+        if self.objective == "frames":
+            frames = to_uint8(torch.as_tensor(self.tokenizer.decode(last)))
+            rewards = None if res.rewards is None else res.rewards[:, -1].float().cpu().numpy()
+            return np.asarray(self.frame_score(frames, rewards), dtype=np.float64)
         return -((last - self._goal.to(last)) ** 2).mean(dim=(1, 2, 3)).cpu().numpy()

@@ -12,6 +12,13 @@ batched latent rollout, nothing decoded) or with a real simulator used as an ora
 - MPPI: sample N perturbations (optionally smoothed in time by ``beta``), weight each candidate by
   ``exp((score - max) / temperature)``, the plan is the weighted mean; ``iterations`` rounds.
 
+In both, candidate 0 of every iteration is the current mean itself (``keep_mean``), so a
+warm-started plan is scored as it is, and the best candidate seen over all iterations is kept
+(``PlanResult.best``): with a deterministic score (the true simulator, or a world model under
+common random numbers) it is the best sequence found, which ``execute="best"`` runs instead of
+the mean. This is the one sampling optimiser of the package: the world-model planner and the
+oracle planner on the true simulator (:mod:`sampo.control.oracle_mpc`) both use it.
+
 :class:`MPCController` is a closed-loop policy (:mod:`sampo.control.policies`): it keeps the
 recent frames and executed actions, plans from them each decision, executes the first
 ``replan_every`` actions and warm-starts the next decision from the shifted plan.
@@ -32,6 +39,7 @@ from sampo.control.policies import pixels_of
 from sampo.core.config import ConfigError
 
 PLANNERS = ("cem", "mppi")
+EXECUTE = ("mean", "best")
 
 
 @dataclass
@@ -48,6 +56,8 @@ class PlannerConfig:
     noise_std: float = 0.5  # MPPI: std of the perturbations (normalised units)
     beta: float = 0.0  # MPPI: temporal smoothing of the perturbations (0: white noise)
     replan_every: int = 1  # actions executed per decision (receding horizon)
+    keep_mean: bool = True  # candidate 0 of each iteration is the current mean
+    execute: str = "mean"  # what MPCController executes: the final mean | the best candidate
 
     def validate(self) -> None:
         def need(ok: bool, key: str, msg: str) -> None:
@@ -70,6 +80,7 @@ class PlannerConfig:
         need(
             0 <= self.momentum < 1 and 0 <= self.beta < 1, "momentum", "momentum and beta in [0, 1)"
         )
+        need(self.execute in EXECUTE, "execute", f"must be mean|best, got {self.execute!r}")
 
 
 VP2_DEFAULTS = PlannerConfig(samples=200, horizon=10, replan_every=1)
@@ -79,8 +90,8 @@ CPU_DEFAULTS = PlannerConfig(samples=48, horizon=8, iterations=2, elites=8, repl
 @dataclass
 class PlanResult:
     actions: np.ndarray  # (H, A) the plan, raw units
-    score: float  # score of the best candidate of the last iteration
-    best: np.ndarray  # (H, A) that candidate
+    score: float  # score of the best candidate seen (over all iterations)
+    best: np.ndarray  # (H, A) that candidate, raw units
     history: list[float]  # best score of each iteration
     evaluations: int  # candidates scored
 
@@ -123,10 +134,13 @@ def optimize(score_fn: ScoreFn, low, high, cfg: PlannerConfig | None = None,
             for t in range(1, h):
                 eps[:, t] = cfg.beta * eps[:, t - 1] + (1 - cfg.beta) * eps[:, t]
             x = np.clip(mean + eps, -1, 1)
+        if cfg.keep_mean:
+            x[0] = mean
         s = _scores(score_fn, to_raw(x))
         order = np.argsort(-s, kind="stable")
-        best, best_score = x[order[0]], float(s[order[0]])
-        history.append(best_score)
+        history.append(float(s[order[0]]))
+        if s[order[0]] > best_score:
+            best, best_score = x[order[0]].copy(), float(s[order[0]])
         if cfg.planner == "cem":
             elite = x[order[: cfg.elites]]
             m = cfg.momentum
@@ -186,6 +200,6 @@ class MPCController:
             r = self.cfg.replan_every
             init = np.concatenate([self._plan[r:], np.repeat(self._plan[-1:], r, axis=0)])
         self.last = optimize(self.scorer, self.low, self.high, self.cfg, self._rng, init)
-        self._plan = self.last.actions
+        self._plan = self.last.best if self.cfg.execute == "best" else self.last.actions
         self.decisions += 1
         return self._plan[: self.cfg.replan_every].copy()

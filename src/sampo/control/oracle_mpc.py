@@ -10,11 +10,13 @@ plan. It is a policy like the camera ones (``reset(seed)``, ``obs -> (L, 2)``) t
 Objectives (``objective``):
 
 - ``"coverage"``: the sum of gym-pusht's rewards over the horizon, what a reward head predicts;
-- ``"shaped"`` (default): the reward at the end of the horizon, minus ``w_pose`` x the final mean
-  distance of the T's 8 corner keypoints to the goal's (per 100 world units), minus ``w_reach`` x
-  the agent's distance to the block centroid beyond 60 units (per 100): with an 8-step horizon
-  the coverage alone is flat (zero) wherever the block is far from the goal, which is most of
-  the initial states, so the oracle needs the pose distance to be an upper reference.
+- ``"shaped"`` (default): :func:`sampo.control.pusht_score.shaped_score` at the end of the
+  horizon: the reward, minus ``w_pose`` x the final mean distance of the T's 8 corner keypoints
+  to the goal's (per 100 world units), minus ``w_reach`` x the agent's distance to the block
+  centroid beyond 60 units (per 100): with an 8-step horizon the coverage alone is flat (zero)
+  wherever the block is far from the goal, which is most of the initial states, so the oracle
+  needs the pose distance to be an upper reference. The world-model planner scores the same
+  quantity from decoded frames (:class:`sampo.control.pusht_score.FrameScore`).
 
 The candidates run through :func:`real_sim.physics_step` (gym-pusht's step without the coverage,
 observation and info it computes every step; bit for bit the same physics), and the coverage is
@@ -23,62 +25,56 @@ load average ~4 on 2 cores): a restore 0.8 ms, an action's physics 0.24 ms, a co
 a candidate of the defaults (H = 8, shaped) ~3.3 ms, a decision (48 samples x 3 iterations)
 0.65 s; replanning every 4 steps, an episode took 11.4 s on average (69 steps to success; see
 docs/control.md). VP²'s setting (200 samples, H = 10, replanning every step) is
-``OracleConfig(horizon=10, replan_every=1, cem=CEMConfig(samples=200))``: ~20x the cost per
-executed step.
+``OracleConfig(planner=replace(ORACLE_DEFAULTS, samples=200, horizon=10, replan_every=1))``:
+~20x the cost per executed step.
+
+The optimiser is :func:`sampo.control.mpc.optimize` (CEM), the same one the world-model planner
+uses; the oracle executes the best candidate found (with the true simulator the score is
+deterministic up to the contact order, see :mod:`~sampo.control.real_sim`).
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 
-from sampo.control.cem import CEMConfig, cem
+from sampo.control.mpc import PlannerConfig, optimize
+from sampo.control.pusht_score import keypoints, pose_distance, shaped_score
 from sampo.control.real_sim import coverage, make_env, physics_step, restore_state, reward
-from sampo.data.pusht_detect import GOAL_POSE, WORLD
-from sampo.data.pusht_policies import block_centroid
+from sampo.data.pusht_detect import WORLD
 
-# the T's 8 corners in its body frame (gym-pusht's keypoint order)
-T_KEYPOINTS = np.array(
-    [[-60, 30], [60, 30], [60, 0], [-60, 0], [-15, 30], [-15, 120], [15, 120], [15, 30]], float
-)
+__all__ = ["ORACLE_DEFAULTS", "OracleConfig", "OracleMPC", "keypoints", "pose_distance"]
 
-
-def keypoints(pose: np.ndarray) -> np.ndarray:
-    """(..., 3) body pose (x, y, angle) -> (..., 8, 2) world keypoints of the T."""
-    pose = np.asarray(pose, dtype=np.float64)
-    c, s = np.cos(pose[..., 2:3]), np.sin(pose[..., 2:3])
-    x, y = T_KEYPOINTS[:, 0], T_KEYPOINTS[:, 1]
-    wx = pose[..., 0:1] + c * x - s * y
-    wy = pose[..., 1:2] + s * x + c * y
-    return np.stack([wx, wy], -1)
-
-
-GOAL_KEYPOINTS = keypoints(GOAL_POSE)
-
-
-def pose_distance(pose: np.ndarray) -> np.ndarray:
-    """Mean distance (world units) of the T's keypoints at ``pose`` to the goal's."""
-    return np.linalg.norm(keypoints(pose) - GOAL_KEYPOINTS, axis=-1).mean(-1)
+# CEM of 48 samples x 3 iterations refitted to the 6 best, H = 8, replanning every 4 steps; the
+# first std is 0.4 of the normalised [-1, 1] range (0.2 of the workspace), the floor 0.02
+ORACLE_DEFAULTS = PlannerConfig(
+    "cem", samples=48, horizon=8, iterations=3, elites=6, init_std=0.4, min_std=0.02,
+    momentum=0.0, replan_every=4, execute="best",
+)  # fmt: skip
 
 
 @dataclass
 class OracleConfig:
-    horizon: int = 8
-    replan_every: int = 4
     objective: str = "shaped"  # "shaped" or "coverage"
     w_pose: float = 1.0
     w_reach: float = 0.3
-    cem: CEMConfig = field(default_factory=CEMConfig)
+    planner: PlannerConfig = field(default_factory=lambda: replace(ORACLE_DEFAULTS))
+
+    @property
+    def horizon(self) -> int:
+        return self.planner.horizon
+
+    @property
+    def replan_every(self) -> int:
+        return self.planner.replan_every
 
     def validate(self) -> None:
-        if self.horizon < 1 or not 1 <= self.replan_every <= self.horizon:
-            raise ValueError(f"oracle MPC: need 1 <= replan_every <= horizon, got {self}")
         if self.objective not in ("shaped", "coverage"):
             raise ValueError(f"oracle MPC: objective must be shaped or coverage: {self.objective}")
-        self.cem.validate()
+        self.planner.validate()
 
 
 class OracleMPC:
@@ -91,7 +87,6 @@ class OracleMPC:
         self.cfg = cfg or OracleConfig()
         self.cfg.validate()
         self.model = make_env(obs_type="state")
-        self.goal_centroid = block_centroid(GOAL_POSE)
         self.reset(0)
 
     def reset(self, seed: int | None = None) -> None:
@@ -117,13 +112,9 @@ class OracleMPC:
                 continue
             for a in seq:
                 physics_step(m, a)
-            r = reward(coverage(m))
             pose = np.array([*m.block.position, m.block.angle])
-            reach = np.linalg.norm(np.array(m.agent.position) - block_centroid(pose))
-            out[i] = r
-            if r < 1.0:
-                out[i] -= cfg.w_pose * pose_distance(pose) / 100.0
-                out[i] -= cfg.w_reach * max(0.0, reach - 60.0) / 100.0
+            agent = np.array(m.agent.position)
+            out[i] = shaped_score(reward(coverage(m)), pose, agent, cfg.w_pose, cfg.w_reach)
         return out
 
     def __call__(self, obs: dict[str, Any]) -> np.ndarray:
@@ -139,15 +130,11 @@ class OracleMPC:
             rest = self.plan[cfg.replan_every :]
             pad = np.repeat(self.plan[-1:], cfg.horizon - len(rest), 0)
             mean = np.concatenate([rest, pad])
-        res = cem(
-            lambda c: self._score(state, c),
-            mean,
-            np.zeros(2),
-            np.full(2, WORLD),
-            self.rng,
-            cfg.cem,
-        )
-        self.plan = res.best
+        res = optimize(
+            lambda c: self._score(state, c), np.zeros(2), np.full(2, WORLD), cfg.planner,
+            self.rng, mean,
+        )  # fmt: skip
+        self.plan = res.best if cfg.planner.execute == "best" else res.actions
         self.decisions += 1
         self.evaluations += res.evaluations
         self.seconds += time.time() - t0

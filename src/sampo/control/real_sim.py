@@ -177,6 +177,7 @@ class EpisodeResult:
     frames: np.ndarray | None = None  # (T + 1, H, W, 3) uint8
     agent: np.ndarray | None = None  # (T + 1, 2) the simulator's agent position
     block_pose: np.ndarray | None = None  # (T + 1, 3) the simulator's block pose (x, y, angle)
+    context: np.ndarray | None = None  # (warmup + 1, H, W, 3) frames up to the policy's first
 
     @property
     def final_coverage(self) -> float:
@@ -211,17 +212,27 @@ def run_episode(
     agent_pos: bool = False,
     record_frames: bool = True,
     scene: tuple[np.ndarray, np.ndarray] | None = None,
+    warmup: int = 0,
 ) -> EpisodeResult:
     """One chunked closed-loop episode of ``policy`` in ``env`` (see the module docstring).
 
     ``scene = (agent, block_pose)`` starts from that scene instead of the seed's random one. A
-    policy with ``needs_sim = True`` (the oracle planner) also gets ``obs["sim_state"]``."""
+    policy with ``needs_sim = True`` (the oracle planner) also gets ``obs["sim_state"]``.
+    ``warmup``: hold steps (the target is the agent's own position, the no-op command) executed
+    before the policy starts, e.g. to give a world model its context frames; their frames are
+    ``context`` (``warmup + 1`` frames, the last one the policy's first observation), and they
+    count neither as steps nor in the scores. At rest they change nothing (but a block that
+    gym-pusht's reset left overlapping a wall is pushed out over the first steps)."""
     t0 = time.time()
     u = env.unwrapped
     obs, _ = u.reset(seed=env_seed)
     if scene is not None:
         set_scene(u, *scene)
         obs = u.get_obs()
+    context = [obs["pixels"]]
+    for _ in range(warmup):
+        obs, *_ = u.step(np.array(u.agent.position))
+        context.append(obs["pixels"])
     if callable(getattr(policy, "reset", None)):
         policy.reset(policy_seed)
     name = getattr(policy, "name", type(policy).__name__)
@@ -257,6 +268,7 @@ def run_episode(
         frames=np.stack(frames) if record_frames else None,
         agent=np.asarray(agent),
         block_pose=np.asarray(pose),
+        context=np.stack(context),
     )
 
 

@@ -36,6 +36,7 @@ import torch
 
 from sampo.core.indexing import spread
 from sampo.core.media import save_video
+from sampo.data.state import StateNormalizer
 from sampo.data.store import EpisodeStore
 from sampo.data.windows import WindowDataset
 from sampo.metrics.frames import anchored, psnr
@@ -46,7 +47,8 @@ from sampo.world.train import window_latents
 
 def _stack(dataset: WindowDataset, ids: list[int]) -> dict[str, torch.Tensor]:
     items = [dataset[i] for i in ids]
-    keys = [k for k in ("frames", "latents", "actions") if k in items[0]]
+    keys = [k for k in ("frames", "latents", "actions", "rewards", "success", "state")
+            if k in items[0]]  # fmt: skip
     return {k: torch.stack([it[k] for it in items]) for k in keys}
 
 
@@ -66,8 +68,11 @@ class WorldEval:
         cf_chunk: int = 1,
         cf_delta_a: float = 0.1,
         seed: int = 0,
+        state_norm: StateNormalizer | None = None,
     ):
         self.tokenizer, self.context, self.seed = tokenizer, context, seed
+        self.state_norm = state_norm  # None: the train split's statistics, as training uses
+        self.store = store
         self.cf_chunk, self.cf_delta_a = max(1, cf_chunk), cf_delta_a
         self.fps = float(store.meta.fps or 10.0)
         one = WindowDataset(store, split, context, self.cf_chunk, latents=latents)
@@ -138,6 +143,7 @@ class WorldEval:
             metrics["val_psnr_moving"] = float(db[moving].mean())
             metrics["val_psnr_anchored_moving"] = float(db_anchored[moving].mean())
             metrics["val_copy_last_psnr_moving"] = float(db_copy[moving].mean())
+        metrics.update(self._head_errors(model, out, b))
         if model.cfg.action_conditioned and actions is not None and len(actions) > 1:
             fact = actions[:, tc - 1 : tc - 1 + chunk]
             # the chunk of the window half the set away: the windows are spread evenly over the
@@ -155,6 +161,28 @@ class WorldEval:
                 if acc is not None:
                     metrics["val_cf_acc"] = acc
         return metrics
+
+    def _head_errors(self, model, out, b: dict[str, torch.Tensor]) -> dict[str, float]:
+        """Held-out errors of the task heads on the first predicted step (module doc)."""
+        tc, m = self.context, {}
+        if out.rewards is not None and "rewards" in b:
+            r = b["rewards"][:, tc - 1].float()
+            m["val_reward_mse"] = float(((out.rewards[:, 0].float().cpu() - r) ** 2).mean())
+        if out.success is not None and "success" in b:
+            y = b["success"][:, tc - 1].float()
+            p = out.success[:, 0].float().cpu().clamp(1e-6, 1 - 1e-6)
+            m["val_success_acc"] = float(((p >= 0.5).float() == y).float().mean())
+            m["val_success_bce"] = float(torch.nn.functional.binary_cross_entropy(p, y))
+        if (
+            out.proprio is not None
+            and "state" in b
+            and b["state"].shape[-1] == out.proprio.shape[-1]
+        ):
+            if self.state_norm is None:
+                self.state_norm = StateNormalizer.from_store(self.store, "train")
+            q = self.state_norm.denormalize(out.proprio[:, 0].float().cpu())
+            m["val_proprio_err"] = float((q - b["state"][:, tc].float()).norm(dim=-1).mean())
+        return m
 
     @torch.no_grad()
     def sample_fn(self, model, step: int, out_dir: Path) -> None:

@@ -1,0 +1,164 @@
+"""``sampo simulate`` and ``sampo plan``: the world model as a simulator on PushT (issue 12).
+
+- ``sampo simulate CHECKPOINT --out OUT``: camera-only policies in the real gym-pusht and inside
+  the model from the same initial states; ranking agreement (Table VI analogue);
+  :func:`sampo.evaluation.policy_ranking.simulate`.
+- ``sampo plan CHECKPOINT --out OUT``: MPC with the world model in the real simulator against an
+  oracle planner and random commands (VP² analogue); :func:`sampo.evaluation.mpc_eval.plan`.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+
+def _steps_list(text: str) -> list[int]:
+    if text in ("model", ""):
+        return []
+    try:
+        out = [int(x) for x in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected e.g. 2,2,2,2 or 'model', got {text!r}"
+        ) from None
+    if any(x < 1 for x in out):
+        raise argparse.ArgumentTypeError(f"ODE steps must be >= 1, got {text!r}")
+    return out
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("checkpoint", metavar="CHECKPOINT", help="saved world model or run directory")
+    p.add_argument("--out", metavar="DIR", required=True, help="directory to write")
+    p.add_argument(
+        "--data",
+        metavar="DIR",
+        help="the model's PushT episode store (default: the run's data.dir)",
+    )
+    p.add_argument("--episodes", type=int, default=10, help="episodes per policy (default 10)")
+    p.add_argument("--steps", type=int, default=100, help="actions per episode at most (100)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the initial states (0)")
+    p.add_argument("--context", type=int, default=2, help="real context frames Tc (2)")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "simulate",
+        help="rank camera-only PushT policies in the real simulator and in the world model",
+        description=(
+            "Run camera-only PushT policies for N episodes from the same initial states in the "
+            "real gym-pusht and inside the world model (same context frames, at the store's "
+            "frame size) and compare: real and imagined final coverage and success per policy, "
+            "|delta|, Spearman and Kendall. Writes OUT/ranking.json, OUT/ranking.md, "
+            "OUT/ranking_scatter.png and OUT/videos/*.mp4 (real | imagined). Resumable."
+        ),
+    )
+    _common(p)
+    p.add_argument("--policies", nargs="+", metavar="NAME",
+                   help="camera-only policies of sampo.control.pusht_policies (default: all six: "
+                        "pose_pusher, pose_pusher_noise25, pose_pusher_noise60, centroid_pusher, "
+                        "random, hold)")  # fmt: skip
+    p.add_argument("--chunk", type=int, default=8, help="actions per policy query L (8)")
+    p.add_argument(
+        "--ode-steps",
+        type=_steps_list,
+        default=[],
+        metavar="N,N,..",
+        help="ODE steps per scale of the imagined steps (default: the model's)",
+    )
+    p.add_argument("--batch", type=int, default=10, help="imagined episodes per batch (10)")
+    p.add_argument("--videos", type=int, default=1, help="videos per policy (1)")
+    p.set_defaults(func=cmd_simulate)
+
+    p = subparsers.add_parser(
+        "plan",
+        help="MPC with the world model in the real PushT simulator vs an oracle and random",
+        description=(
+            "Receding-horizon CEM / MPPI with the world model (every candidate of an iteration "
+            "in one batched latent rollout) in the real gym-pusht, against the same optimiser on "
+            "the true simulator (state cloning, smaller budget) and random commands, from the "
+            "same initial states. Writes OUT/mpc.json (world_model, oracle, random: return, "
+            "success, final_coverage; episodes, seconds_per_decision) and OUT/mpc.md. CPU "
+            "defaults: 48 samples x 2 iterations, H 8, replanning every 4 steps, 2 ODE steps "
+            "per scale; --vp2 for VP²'s 200 samples, H 10, replanning every step. Resumable."
+        ),
+    )
+    _common(p)
+    p.add_argument("--planner", choices=("cem", "mppi"), default="cem")
+    p.add_argument("--samples", type=int, default=48, help="candidates per iteration (48)")
+    p.add_argument("--horizon", type=int, default=8, help="planning horizon H (8)")
+    p.add_argument("--iterations", type=int, default=2, help="optimiser iterations (2)")
+    p.add_argument("--replan", type=int, default=4, help="actions executed per decision (4)")
+    p.add_argument("--vp2", action="store_true", help="VP²'s 200 samples, H 10, replan every step")
+    p.add_argument(
+        "--objective",
+        choices=("shaped", "reward", "goal"),
+        default="shaped",
+        help="world-model score: detector-shaped (default), reward head, goal latent",
+    )
+    p.add_argument("--execute", choices=("best", "mean"), default="best",
+                   help="execute the best candidate found (default) or the final mean")  # fmt: skip
+    p.add_argument(
+        "--plan-ode-steps",
+        type=_steps_list,
+        default=[2, 2, 2, 2],
+        metavar="N,N,..",
+        help="ODE steps per scale of the planning rollouts (2,2,2,2; 'model')",
+    )
+    p.add_argument("--oracle-samples", type=int, default=32, help="oracle candidates (32)")
+    p.add_argument("--oracle-iterations", type=int, default=2, help="oracle iterations (2)")
+    p.add_argument(
+        "--methods",
+        nargs="+",
+        default=["world_model", "oracle", "random"],
+        choices=("world_model", "oracle", "random"),
+        help="controllers to run",
+    )
+    p.set_defaults(func=cmd_plan)
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from sampo.evaluation.policy_ranking import RankingConfig, simulate
+
+    cfg = RankingConfig(episodes=args.episodes, steps=args.steps,
+                        chunk=args.chunk, seed=args.seed, context=args.context,
+                        ode_steps=args.ode_steps, batch=args.batch, videos=args.videos)  # fmt: skip
+    if args.policies:
+        cfg.policies = list(args.policies)
+    r = simulate(args.checkpoint, args.data, args.out, cfg, progress=not args.quiet)
+    print(f"{'policy':22s} {'real':>7s} {'imagined':>9s} {'|delta|':>8s}")
+    for name, p in r["policies"].items():
+        print(f"{name:22s} {p['real']['final_coverage']:7.3f} "
+              f"{p['imagined']['final_coverage']:9.3f} {p['abs_delta']:8.1f}")  # fmt: skip
+    fmt = lambda x: "n/a" if x != x else f"{x:.3f}"  # noqa: E731  (NaN: undefined)
+    print(
+        f"spearman {fmt(r['spearman'])}  kendall {fmt(r['kendall'])}  mean |delta| "
+        f"{r['mean_abs_delta']:.1f}  max |delta| {r['max_abs_delta']:.1f} coverage points"
+    )
+    print(f"wrote {args.out}/ranking.json, ranking.md, ranking_scatter.png, videos/")
+    return 0
+
+
+def cmd_plan(args: argparse.Namespace) -> int:
+    from sampo.evaluation.mpc_eval import PlanEvalConfig, plan
+
+    samples, horizon, replan = args.samples, args.horizon, args.replan
+    if args.vp2:
+        samples, horizon, replan = 200, 10, 1
+    cfg = PlanEvalConfig(planner=args.planner, episodes=args.episodes, steps=args.steps,
+                         samples=samples, horizon=horizon, iterations=args.iterations,
+                         replan_every=replan, execute=args.execute, objective=args.objective,
+                         plan_ode_steps=args.plan_ode_steps, context=args.context,
+                         oracle_samples=args.oracle_samples,
+                         oracle_iterations=args.oracle_iterations, methods=args.methods,
+                         seed=args.seed)  # fmt: skip
+    r = plan(args.checkpoint, args.data, args.out, cfg, progress=not args.quiet)
+    for m in args.methods:
+        s = r[m]
+        print(f"{m:12s} final coverage {s['final_coverage']:.3f} +- {s['final_coverage_std']:.3f}"
+              f"  success {s['success']:.2f}  return {s['return']:.2f}"
+              f"  {s['seconds_per_episode']:.1f} s/episode")  # fmt: skip
+    if r.get("gap_closed") is not None:
+        print(f"random -> oracle gap closed by the world model: {r['gap_closed']:.2f}")
+    print(f"wrote {args.out}/mpc.json, mpc.md")
+    return 0

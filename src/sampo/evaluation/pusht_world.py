@@ -1,0 +1,104 @@
+"""A trained PushT world model next to the real simulator: what ``sampo simulate`` and
+``sampo plan`` open, with their checks.
+
+- the checkpoint: a saved model directory (``world_model.json``) or a ``sampo train`` run
+  directory holding ``model/`` (:func:`sampo.control.load_world`);
+- the episode store it was trained on: ``--data``, or else the ``data.dir`` recorded in the run's
+  ``config.yaml`` (the run directory, or the parent of a ``model/`` directory);
+- the store must come from ``gym-pusht`` (``meta.source``) with 2-D relative commands and square
+  frames, because the same initial states are replayed in the real simulator at the store's frame
+  size, and the model must be action-conditioned with the store's action size.
+
+Every failure is one line naming the file or field.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from sampo.control.world_spec import load_world
+from sampo.data.store import EpisodeStore
+
+
+@dataclass
+class PushTWorld:
+    model: object
+    tokenizer: object
+    store: EpisodeStore
+    checkpoint: Path
+    data: Path
+
+    @property
+    def image_size(self) -> int:
+        return int(self.store.meta.image_shape[0])
+
+    @property
+    def low(self) -> np.ndarray:
+        return np.asarray(self.store.meta.action_low, np.float32)
+
+    @property
+    def high(self) -> np.ndarray:
+        return np.asarray(self.store.meta.action_high, np.float32)
+
+    @property
+    def heads(self) -> dict[str, bool]:
+        h = self.model.heads
+        return {
+            "reward": h.reward is not None,
+            "success": h.success is not None,
+            "proprio": h.proprio is not None,
+        }
+
+
+def resolve_data(checkpoint: str | Path, data: str | Path | None) -> Path:
+    """``data``, or the store named by the run's ``config.yaml`` (``data.dir``)."""
+    if data is not None:
+        return Path(data)
+    ckpt = Path(checkpoint)
+    for cfg in (ckpt / "config.yaml", ckpt.parent / "config.yaml"):
+        if cfg.is_file():
+            try:
+                doc = yaml.safe_load(cfg.read_text()) or {}
+            except yaml.YAMLError as exc:
+                raise ValueError(f"{cfg}: not valid YAML ({exc.__class__.__name__})") from None
+            d = (doc.get("data") or {}).get("dir") if isinstance(doc, dict) else None
+            if d:
+                return Path(d)
+    raise ValueError(
+        f"--data DIR is required: {ckpt} has no run config.yaml naming its data (data.dir)"
+    )
+
+
+def open_pusht_world(checkpoint: str | Path, data: str | Path | None = None,
+                     device: str = "cpu") -> PushTWorld:  # fmt: skip
+    """Load and check (module doc)."""
+    ckpt = Path(checkpoint)
+    if not ckpt.exists():
+        raise FileNotFoundError(f"{ckpt}: world-model checkpoint not found")
+    root = resolve_data(ckpt, data)
+    store = EpisodeStore.open(root)
+    meta = store.meta
+    if "pusht" not in (meta.source or "").lower():
+        raise ValueError(
+            f"{root / 'meta.json'}: source {meta.source!r} is not gym-pusht; these commands "
+            "replay the store's task in the real gym-pusht simulator"
+        )
+    h, w = (int(x) for x in meta.image_shape[:2])
+    if meta.action_dim != 2 or h != w:
+        raise ValueError(
+            f"{root / 'meta.json'}: need 2-D actions and square frames (action_dim "
+            f"{meta.action_dim}, image_shape {list(meta.image_shape)})"
+        )
+    model, tokenizer = load_world(ckpt, device)
+    if not model.cfg.action_conditioned:
+        raise ValueError(f"{ckpt}: action-free world model (action_conditioned=false)")
+    if model.cfg.action_dim != meta.action_dim:
+        raise ValueError(
+            f"{ckpt}: model.action_dim={model.cfg.action_dim}, the store's actions have "
+            f"{meta.action_dim}"
+        )
+    return PushTWorld(model, tokenizer, store, ckpt, root)

@@ -1,0 +1,133 @@
+"""The outputs of ``sampo simulate`` (:mod:`sampo.evaluation.policy_ranking`):
+
+- ``OUT/ranking.json``: ``spearman``, ``kendall``, ``mean_abs_delta``, ``max_abs_delta`` (final
+  coverage, in coverage points), ``policies``: name -> ``{real, imagined}`` summaries (final
+  coverage mean / std, success rate, return, steps, per-episode final coverage), the same
+  agreement on success rates under ``success``, the settings; NaN (an undefined correlation,
+  e.g. every real score tied) is written as null;
+- ``OUT/ranking.md``: the table;
+- ``OUT/ranking_scatter.png``: imagined against real final coverage, one point per policy;
+- ``OUT/videos/<policy>_<i>.mp4``: the real episode (left) beside the imagined one (right) from
+  the same context frames (Fig. 6), upscaled 4x (nearest) for viewing.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sampo.core.io import atomic_write_json, atomic_write_text
+from sampo.core.media import save_video
+
+VIDEO_ZOOM = 4
+
+
+def _clean(x: Any) -> Any:
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, dict):
+        return {k: _clean(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_clean(v) for v in x]
+    return x
+
+
+def side_by_side(real: np.ndarray, imagined: np.ndarray, zoom: int = VIDEO_ZOOM) -> np.ndarray:
+    """(T, H, W, 3) twice -> (T', H z, (2 W + 2) z, 3); the shorter run holds its last frame."""
+    t = max(len(real), len(imagined))
+    pad = lambda f: np.concatenate([f, np.repeat(f[-1:], t - len(f), 0)]) if len(f) < t else f  # noqa: E731
+    a, b = pad(real), pad(imagined)
+    gap = np.zeros((t, a.shape[1], 2, 3), np.uint8)
+    both = np.concatenate([a, gap, b], axis=2)
+    return both.repeat(zoom, axis=1).repeat(zoom, axis=2)
+
+
+def write_videos(folder: Path, name: str, real, imagined, count: int, fps: float) -> list[str]:
+    paths = []
+    for i in range(min(count, len(real))):
+        if real[i].frames is None or imagined[i].frames is None:
+            continue
+        p = save_video(side_by_side(real[i].frames, imagined[i].frames), folder / f"{name}_{i}",
+                       fps=fps)  # fmt: skip
+        paths.append(str(p))
+    return paths
+
+
+def _fmt(x, digits: int = 3) -> str:
+    return (
+        "n/a" if x is None or (isinstance(x, float) and not math.isfinite(x)) else f"{x:.{digits}f}"
+    )
+
+
+def markdown(result: dict[str, Any]) -> str:
+    s = result["settings"]
+    lines = [
+        "# Policy ranking: real gym-pusht vs the world model",
+        "",
+        f"{s['episodes']} episodes per policy from the same initial states, at most {s['steps']} "
+        f"steps, chunks of {s['chunk']}, {s['context']} context frames, "
+        f"{result['image_size']} px; agent position inside the model from the "
+        f"{result['agent_position_inside_model']}.",
+        "",
+        "| policy | real final coverage | imagined final coverage | abs delta (points) "
+        "| real success | imagined success |",
+        "|---|---|---|---|---|---|",
+    ]
+    for name, p in result["policies"].items():
+        r, m = p["real"], p["imagined"]
+        lines.append(
+            f"| {name} | {_fmt(r['final_coverage'])} +- {_fmt(r['final_coverage_std'])} "
+            f"| {_fmt(m['final_coverage'])} +- {_fmt(m['final_coverage_std'])} "
+            f"| {_fmt(p['abs_delta'], 1)} | {_fmt(r['success'], 2)} | {_fmt(m['success'], 2)} |"
+        )
+    lines += [
+        "",
+        f"Spearman rho {_fmt(result['spearman'])}, Kendall tau {_fmt(result['kendall'])}, "
+        f"mean abs delta {_fmt(result['mean_abs_delta'], 1)} points, max "
+        f"{_fmt(result['max_abs_delta'], 1)} (final coverage; per episode, paired: "
+        f"{_fmt(result['episode_mean_abs_delta'], 1)}). On success rates: Spearman "
+        f"{_fmt(result['success']['spearman'])}, mean abs delta "
+        f"{_fmt(result['success']['mean_abs_delta'], 1)} points.",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def scatter(result: dict[str, Any], path: Path) -> Path:
+    from sampo.evaluation.figures import _pyplot, _save
+
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(4.6, 4.2))
+    top = 0.05
+    for name, p in result["policies"].items():
+        x, y = p["real"]["final_coverage"], p["imagined"]["final_coverage"]
+        top = max(top, x, y)
+        ax.errorbar(
+            x,
+            y,
+            xerr=p["real"]["final_coverage_std"],
+            yerr=p["imagined"]["final_coverage_std"],
+            fmt="o",
+            capsize=2,
+            alpha=0.8,
+        )
+        ax.annotate(name, (x, y), fontsize=7, xytext=(3, 3), textcoords="offset points")
+    lim = min(1.0, top * 1.15 + 0.02)
+    ax.plot([0, lim], [0, lim], "k--", lw=0.8, alpha=0.5)
+    ax.set_xlim(-0.02, lim)
+    ax.set_ylim(-0.02, lim)
+    ax.set_xlabel("real final coverage")
+    ax.set_ylabel("imagined final coverage")
+    ax.set_title(f"rho {_fmt(result['spearman'], 2)}, tau {_fmt(result['kendall'], 2)}")
+    ax.grid(alpha=0.3)
+    return _save(fig, path)
+
+
+def write_report(out: Path, result: dict[str, Any]) -> None:
+    out = Path(out)
+    atomic_write_json(out / "ranking.json", _clean(result))
+    atomic_write_text(out / "ranking.md", markdown(result))
+    scatter(result, out / "ranking_scatter.png")

@@ -1,0 +1,115 @@
+"""``sampo simulate`` and ``sampo plan`` end to end on a tiny random-weight PushT model and a
+real gym-pusht store of a few short episodes: the documented files and keys, the same initial
+states in the real runs, resuming, and one-line errors for bad checkpoints and data."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from sampo.cli import main
+from sampo.control.real_sim import coverage, episode_seeds, make_env
+from tests.helpers.pusht_world import save_pusht_checkpoint, write_pusht_store
+from tests.helpers.task_world import task_model, write_task_store
+from tests.helpers.tiny_world import tiny_tokenizer
+
+
+@pytest.fixture(scope="module")
+def pusht(tmp_path_factory):
+    root = tmp_path_factory.mktemp("pusht")
+    store = write_pusht_store(root / "data")
+    run = root / "run"  # a `sampo train` run directory: model/ and config.yaml naming the data
+    save_pusht_checkpoint(run / "model")
+    (run / "config.yaml").write_text(yaml.safe_dump({"data": {"dir": str(store)}}))
+    return root, store, run
+
+
+def test_simulate_writes_the_ranking_of_real_and_imagined_runs(pusht, capsys, monkeypatch):
+    root, store, run = pusht
+    out = root / "sim"
+    args = ["simulate", str(run), "--out", str(out), "--episodes", "2", "--steps", "4",
+            "--chunk", "2", "--policies", "pose_pusher", "random", "hold", "--batch", "1",
+            "--quiet"]  # fmt: skip
+    assert main(args) == 0  # --data comes from the run's config.yaml
+    r = json.loads((out / "ranking.json").read_text())
+    for key in ("spearman", "kendall", "mean_abs_delta", "max_abs_delta", "policies"):
+        assert key in r
+    assert list(r["policies"]) == ["pose_pusher", "random", "hold"]
+    for p in r["policies"].values():
+        for side in ("real", "imagined"):
+            s = p[side]
+            assert 0.0 <= s["final_coverage"] <= 1.0 and 0.0 <= s["success"] <= 1.0
+            assert len(s["per_episode_final_coverage"]) == 2
+        assert p["abs_delta"] == pytest.approx(
+            100 * abs(p["real"]["final_coverage"] - p["imagined"]["final_coverage"])
+        )
+        assert len(p["videos"]) == 1 and Path(p["videos"][0]).exists()
+    deltas = [p["abs_delta"] for p in r["policies"].values()]
+    assert r["mean_abs_delta"] == pytest.approx(np.mean(deltas))
+    assert r["max_abs_delta"] == pytest.approx(max(deltas))
+    assert r["heads"] == {"reward": True, "success": True, "proprio": True}
+    assert (out / "ranking.md").read_text().count("| hold |") == 1
+    assert (out / "ranking_scatter.png").stat().st_size > 1000
+    # hold leaves the scene as it is: its real final coverage is gym-pusht's initial coverage
+    env = make_env(64)
+    for i, fc in enumerate(r["policies"]["hold"]["real"]["per_episode_final_coverage"]):
+        env.reset(seed=episode_seeds(0, i)[0])
+        assert fc == pytest.approx(coverage(env), abs=2e-3)
+    # a rerun reuses every policy's cached episodes
+    import sampo.evaluation.policy_ranking as pr
+
+    monkeypatch.setattr(pr, "real_runs", lambda *a, **k: pytest.fail("recomputed"))
+    capsys.readouterr()
+    assert main(args) == 0
+    assert "spearman" in capsys.readouterr().out
+
+
+def test_plan_writes_the_three_controllers(pusht):
+    root, store, run = pusht
+    out = root / "plan"
+    args = ["plan", str(run / "model"), "--data", str(store), "--out", str(out),
+            "--episodes", "1", "--steps", "4", "--samples", "4", "--horizon", "2",
+            "--iterations", "1", "--replan", "2", "--oracle-samples", "4",
+            "--oracle-iterations", "1", "--quiet"]  # fmt: skip
+    assert main(args) == 0
+    r = json.loads((out / "mpc.json").read_text())
+    for method in ("world_model", "oracle", "random"):
+        for key in ("return", "success", "final_coverage"):
+            assert np.isfinite(r[method][key]), (method, key)
+        assert r[method]["steps"] <= 4
+    assert r["episodes"] == 1
+    assert r["seconds_per_decision"] > 0 and r["world_model"]["decisions_per_episode"] == 2
+    assert r["settings"]["objective"] == "shaped" and r["oracle_budget"].startswith("4 samples")
+    assert "| world_model |" in (out / "mpc.md").read_text()
+
+
+def test_bad_inputs_give_one_line_errors(pusht, tmp_path, capsys):
+    root, store, run = pusht
+
+    def err(*args):
+        capsys.readouterr()
+        assert main(list(args)) == 2
+        msg = capsys.readouterr().err.strip()
+        assert "\n" not in msg
+        return msg
+
+    out = str(tmp_path / "o")
+    assert "not found" in err("simulate", str(tmp_path / "none"), "--out", out)
+    bad = tmp_path / "bad"
+    save_pusht_checkpoint(bad)
+    (bad / "world_model.json").write_text("{not json")
+    assert "world_model.json" in err("plan", str(bad), "--data", str(store), "--out", out)
+    task = write_task_store(tmp_path / "task")  # not a gym-pusht store
+    assert "not gym-pusht" in err("simulate", str(run), "--data", str(task), "--out", out)
+    plain = save_pusht_checkpoint(tmp_path / "plain")  # a saved model, no run config beside it
+    assert "--data DIR is required" in err("plan", str(plain), "--out", out)
+    assert "simulate.policies" in err("simulate", str(run), "--out", out, "--policies", "x", "y")
+    assert "simulate.episodes" in err("simulate", str(run), "--out", out, "--episodes", "0")
+    assert "planner.samples" in err("plan", str(run), "--out", out, "--samples", "0")
+    headless = tmp_path / "headless"
+    task_model("reward_head=false").save_pretrained(headless, tokenizer=tiny_tokenizer())
+    assert "reward head" in err("simulate", str(headless), "--data", str(store), "--out", out)
