@@ -106,15 +106,9 @@ def scatter(result: dict[str, Any], path: Path) -> Path:
         x, y = p["real"]["final_coverage"], p["imagined"]["final_coverage"]
         top = max(top, x, y)
         ax.errorbar(
-            x,
-            y,
-            xerr=p["real"]["final_coverage_std"],
-            yerr=p["imagined"]["final_coverage_std"],
-            fmt="o",
-            capsize=2,
-            alpha=0.8,
-        )
-        ax.annotate(name, (x, y), fontsize=7, xytext=(3, 3), textcoords="offset points")
+            x, y, xerr=p["real"]["final_coverage_std"], yerr=p["imagined"]["final_coverage_std"],
+            fmt="o", capsize=2, alpha=0.8, label=name,
+        )  # fmt: skip
     lim = min(1.0, top * 1.15 + 0.02)
     ax.plot([0, lim], [0, lim], "k--", lw=0.8, alpha=0.5)
     ax.set_xlim(-0.02, lim)
@@ -123,6 +117,7 @@ def scatter(result: dict[str, Any], path: Path) -> Path:
     ax.set_ylabel("imagined final coverage")
     ax.set_title(f"rho {_fmt(result['spearman'], 2)}, tau {_fmt(result['kendall'], 2)}")
     ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="upper left")
     return _save(fig, path)
 
 
