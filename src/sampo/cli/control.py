@@ -68,6 +68,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--batch", type=int, default=10, help="imagined episodes per batch (10)")
     p.add_argument("--videos", type=int, default=1, help="videos per policy (1)")
+    p.add_argument(
+        "--agent-source", choices=("auto", "head", "detector"), default="auto",
+        help="agent position inside the model: the proprioception head (auto: if the model has "
+        "one; the policies then also get agent_pos) or the detector on the decoded frame",
+    )  # fmt: skip
     p.set_defaults(func=cmd_simulate)
 
     p = subparsers.add_parser(
@@ -122,7 +127,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
     cfg = RankingConfig(episodes=args.episodes, steps=args.steps,
                         chunk=args.chunk, seed=args.seed, context=args.context,
-                        ode_steps=args.ode_steps, batch=args.batch, videos=args.videos)  # fmt: skip
+                        ode_steps=args.ode_steps, batch=args.batch, videos=args.videos,
+                        agent_source=args.agent_source)  # fmt: skip
     if args.policies:
         cfg.policies = list(args.policies)
     r = simulate(args.checkpoint, args.data, args.out, cfg, progress=not args.quiet)

@@ -10,9 +10,10 @@ compared per policy and as rankings (:mod:`sampo.metrics.ranking`).
   from the same ``Tc`` real context frames with no-op actions between
   them: the world model is reset on exactly those frames (and, with a proprioception head, on
   the simulator's agent position of the last one).
-- The policy sees only the frame, plus ``agent_pos`` when the model has a proprioception head:
-  the simulator's position in the real run, the head's estimate inside the model. Each policy
-  object is reset with the same policy seed in both runs.
+- The policy sees only the frame, plus ``agent_pos`` when the model has a proprioception head
+  (``agent_source`` auto or head): the simulator's position in the real run, the head's
+  estimate inside the model; with ``agent_source="detector"`` it sees only the frame in both.
+  Each policy object is reset with the same policy seed in both runs.
 - Actions: the policies output absolute PD targets, the store's actions are relative commands.
   The real simulator takes the targets as they are; inside the model every target becomes
   ``a_t = clip(target_t - agent_hat_t)`` with ``agent_hat_t`` the model's own estimate of the
@@ -54,6 +55,7 @@ from sampo.core.io import atomic_write_json, read_json
 from sampo.data.pusht_detect import detect
 from sampo.evaluation.pusht_world import PushTWorld
 
+AGENT_SOURCES = ("auto", "head", "detector")
 SUCCESS_COVERAGE = 0.95  # gym-pusht's success threshold, and the reward's saturation point
 
 
@@ -68,6 +70,7 @@ class RankingConfig:
     ode_steps: list[int] = field(default_factory=list)  # per scale; empty: the model's
     batch: int = 10  # imagined episodes per batched vector env
     videos: int = 1  # episodes per policy written as side-by-side videos
+    agent_source: str = "auto"  # the agent position inside the model: auto | head | detector
 
     def validate(self) -> None:
         for key in ("episodes", "steps", "chunk", "context", "batch"):
@@ -75,6 +78,11 @@ class RankingConfig:
                 raise ConfigError(f"simulate.{key}: must be >= 1, got {getattr(self, key)}")
         if len(self.policies) < 2 or len(set(self.policies)) != len(self.policies):
             raise ConfigError(f"simulate.policies: need >= 2 distinct names, got {self.policies}")
+        if self.agent_source not in AGENT_SOURCES:
+            raise ConfigError(
+                f"simulate.agent_source: must be one of {'|'.join(AGENT_SOURCES)}, "
+                f"got {self.agent_source!r}"
+            )
         bad = [p for p in self.policies if p not in CAMERA_POLICIES]
         if bad:
             raise ConfigError(
@@ -109,6 +117,14 @@ def summarize(runs: list[Run]) -> dict[str, Any]:
     }
 
 
+def uses_head(world: PushTWorld, cfg: RankingConfig) -> bool:
+    """Whether the proprioception head gives the agent position inside the model (and so the
+    policies get ``agent_pos`` in both runs): ``auto`` uses it where the model has one."""
+    if cfg.agent_source == "head" and not world.heads["proprio"]:
+        raise ValueError("simulate.agent_source=head: the model has no proprioception head")
+    return world.heads["proprio"] and cfg.agent_source != "detector"
+
+
 def fingerprint(world: PushTWorld, cfg: RankingConfig, name: str) -> str:
     keys = {**asdict(cfg), "policies": [name], "checkpoint": str(world.checkpoint.resolve()),
             "data": str(world.data.resolve())}  # fmt: skip
@@ -119,7 +135,7 @@ def real_runs(world: PushTWorld, name: str, cfg: RankingConfig, bar=None):
     """The policy's real episodes: (runs, context frames (N, Tc, H, W, 3), agents (N, 2))."""
     env = make_env(world.image_size)
     pol = make_camera_policy(name, PolicyConfig(chunk=cfg.chunk))
-    use_pos = world.heads["proprio"]
+    use_pos = uses_head(world, cfg)
     runs, contexts, agents = [], [], []
     for i in range(cfg.episodes):
         es, ps = episode_seeds(cfg.seed, i)
@@ -145,7 +161,8 @@ def imagined_runs(world: PushTWorld, name: str, cfg: RankingConfig, contexts, ag
 
 def _imagine(world: PushTWorld, name, cfg: RankingConfig, idx, contexts, agents, bar) -> list[Run]:
     heads, n = world.heads, len(idx)
-    obs_type = "pixels_agent_pos" if heads["proprio"] else "pixels"
+    head = uses_head(world, cfg)
+    obs_type = "pixels_agent_pos" if head else "pixels"
     vec = WorldModelVectorEnv(
         world.model, world.tokenizer, world.store, n, context=cfg.context,
         max_episode_steps=cfg.steps + 1, terminate_on_success=False, obs_type=obs_type,
@@ -153,15 +170,15 @@ def _imagine(world: PushTWorld, name, cfg: RankingConfig, idx, contexts, agents,
     )  # fmt: skip
     tc = cfg.context
     options = {"frames": contexts, "actions": np.zeros((n, tc - 1, 2), np.float32)}
-    if heads["proprio"]:
+    if head:
         options["state"] = agents
     obs, _ = vec.reset(seed=[int(episode_seeds(cfg.seed, i)[0] % 2**31) for i in idx],
                        options=options)  # fmt: skip
     pols = [make_camera_policy(name, PolicyConfig(chunk=cfg.chunk)) for _ in idx]
     for p, i in zip(pols, idx):
         p.reset(episode_seeds(cfg.seed, i)[1])
-    pixels = obs["pixels"] if heads["proprio"] else obs
-    agent = np.array(obs["agent_pos"] if heads["proprio"] else agents, np.float64)
+    pixels = obs["pixels"] if head else obs
+    agent = np.array(obs["agent_pos"] if head else agents, np.float64)
     frames = [[c[k] for k in range(tc)] for c in contexts]
     rewards = [[] for _ in idx]
     done = np.zeros(n, bool)
@@ -169,15 +186,15 @@ def _imagine(world: PushTWorld, name, cfg: RankingConfig, idx, contexts, agents,
     t = 0
     while t < cfg.steps and not done.all():
         plans = np.stack([
-            p({"pixels": pixels[j], "agent_pos": agent[j] if heads["proprio"] else None})
+            p({"pixels": pixels[j], "agent_pos": agent[j] if head else None})
             for j, p in enumerate(pols)
         ])  # fmt: skip
         for k in range(min(cfg.chunk, cfg.steps - t)):
             cmd = targets_to_commands(plans[:, k], agent, world.low, world.high)
             obs, r, _, _, info = vec.step(cmd)
             t += 1
-            pixels = obs["pixels"] if heads["proprio"] else obs
-            if heads["proprio"]:
+            pixels = obs["pixels"] if head else obs
+            if head:
                 agent = np.array(obs["agent_pos"], np.float64)
             else:
                 found = detect(pixels).agent
@@ -295,7 +312,7 @@ def simulate(
         },
         "settings": asdict(cfg),
         "heads": world.heads,
-        "agent_position_inside_model": "proprio head" if world.heads["proprio"] else "detector",
+        "agent_position_inside_model": "proprio head" if uses_head(world, cfg) else "detector",
         "checkpoint": str(world.checkpoint),
         "data": str(world.data),
         "image_size": world.image_size,

@@ -82,7 +82,9 @@ class WorldEval:
         self.one = _stack(one, spread(list(range(len(one))), clips))
         longer = WindowDataset(store, split, context, horizon, latents=latents, load_frames=True)
         self.long = (
-            _stack(longer, spread(list(range(len(longer))), sample_clips)) if len(longer) else None
+            _stack(longer, spread(list(range(len(longer))), sample_clips))
+            if len(longer) and sample_clips > 0
+            else None
         )
 
     # ------------------------------------------------------------------ helpers
