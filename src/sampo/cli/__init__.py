@@ -38,6 +38,7 @@ COMMAND_MODULES = [
     "reproduce",
     "rollout",
     "play",
+    "control",
 ]
 
 
