@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from sampo.core.io import file_sha256
-from sampo.engine import Trainer
+from sampo.engine import LossFunction, Trainer
 from sampo.engine import checkpoint as ckpt
 from tests.engine.train_toy import RegressionData, make_model, noisy_loss, resumable_config
 from tests.engine.train_toy import train_losses as losses_of
@@ -54,7 +54,8 @@ def test_a_refused_pickle_is_one_line_naming_the_file(tmp_path):
 
 def test_resume_falls_back_to_the_previous_valid_checkpoint(tmp_path):
     data = RegressionData()
-    Trainer(make_model(), noisy_loss, data, tmp_path / "ref", resumable_config()).fit()
+    ref = tmp_path / "ref"
+    Trainer(LossFunction(make_model(), noisy_loss), data, ref, resumable_config()).fit()
 
     def stop_at_8(trainer, step, record):
         if step == 8:
@@ -62,11 +63,11 @@ def test_resume_falls_back_to_the_previous_valid_checkpoint(tmp_path):
 
     run = tmp_path / "run"
     cfg = resumable_config(ckpt_every=4)
-    Trainer(make_model(), noisy_loss, data, run, cfg, on_step=stop_at_8).fit()
+    Trainer(LossFunction(make_model(), noisy_loss), data, run, cfg, on_step=stop_at_8).fit()
     marker = tmp_path / "unpickled"
     _plant(run / "checkpoints" / "step_0000008", "optimizer.pt", {"optimizer": Payload(marker)})
     with pytest.warns(RuntimeWarning, match="skipping checkpoint .*step_0000008.*optimizer.pt"):
-        result = Trainer(make_model(), noisy_loss, data, run, cfg).fit()
+        result = Trainer(LossFunction(make_model(), noisy_loss), data, run, cfg).fit()
     assert result.resumed_from.endswith("step_0000004")
     assert losses_of(run) == losses_of(tmp_path / "ref")  # the resume from step 4 is exact
     assert not marker.exists()
