@@ -133,12 +133,19 @@ def set_scene(env, agent: np.ndarray, block_pose: np.ndarray) -> None:
             f"set_scene: need agent (2,) and block_pose (3,), got {agent} {block_pose}"
         )
     u.reset()
-    u.agent.position = agent.tolist()
-    u.agent.velocity = (0.0, 0.0)
-    u.block.angle = float(block_pose[2])
-    u.block.position = block_pose[:2].tolist()
-    u.block.velocity, u.block.angular_velocity = (0.0, 0.0), 0.0
+
+    def place() -> None:
+        u.agent.position = agent.tolist()
+        u.agent.velocity = (0.0, 0.0)
+        u.block.angle = float(block_pose[2])
+        u.block.position = block_pose[:2].tolist()
+        u.block.velocity, u.block.angular_velocity = (0.0, 0.0), 0.0
+
+    place()
     u.space.step(u.dt)  # as gym-pusht's reset does, so the state takes effect
+    # a contact of the random reset pose is still cached for that step, and its impulse nudges
+    # the block (by up to ~0.1 px); placing again after the step leaves the asked pose exactly
+    place()
 
 
 def coverage(env) -> float:
