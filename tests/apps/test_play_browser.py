@@ -147,10 +147,12 @@ def test_play_in_headless_chromium(session):
     assert session["fps"] > 0 and session["latency"] > 0
     assert not np.array_equal(frame_of(session["first"]), frame_of(session["last"]))
     # pointer -> action -> frames, end to end: the real simulator, driven by the same actions,
-    # went towards the pointer every time (by 30 world units on average: the block may be in
-    # the way)
-    real = [m["real"] for m in session["moves"]]
-    assert min(real) > 5.0 and np.mean(real) > 30.0, session["moves"]
+    # went towards the pointer (by 30 world units on average), in at least three of the four
+    # directions: the T block can stand in the way of one (measured: 3.6 units to the right in
+    # one run, 55.9 in another, with the frames' timing deciding where the block was hit; in a
+    # third the agent was hidden under the block, so the finder lost it: nan)
+    real = [m["real"] for m in session["moves"] if np.isfinite(m["real"])]
+    assert sum(r > 5.0 for r in real) >= 3 and np.mean(real) > 30.0, session["moves"]
 
 
 @pytest.mark.slow
