@@ -221,7 +221,10 @@ def plan(checkpoint: str | Path, data: str | Path | None, out: str | Path,
         "checkpoint": str(world.checkpoint),
         "data": str(world.data),
         "image_size": world.image_size,
-        "seconds": round(time.time() - t0, 1),
+        # the episodes' compute (cached parts included) and this invocation's wall time
+        "seconds": round(sum(result[m]["seconds_per_episode"] * cfg.episodes
+                             for m in cfg.methods), 1),
+        "wall_seconds": round(time.time() - t0, 1),
     })  # fmt: skip
     atomic_write_json(out / "mpc.json", result)
     atomic_write_text(out / "mpc.md", markdown(result))

@@ -316,7 +316,9 @@ def simulate(
         "checkpoint": str(world.checkpoint),
         "data": str(world.data),
         "image_size": world.image_size,
-        "seconds": round(time.time() - t0, 1),
+        # the episodes' compute (cached parts included) and this invocation's wall time
+        "seconds": round(sum(sum(recs[n]["seconds"].values()) for n in names), 1),
+        "wall_seconds": round(time.time() - t0, 1),
     }
     write_report(out, result)
     return result
