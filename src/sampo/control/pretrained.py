@@ -46,7 +46,11 @@ def available() -> list[str]:
     """Names of the models shipped in this installation."""
     if not SHIPPED_ROOT.is_dir():
         return []
-    return sorted(p.name for p in SHIPPED_ROOT.iterdir() if (p / CARD_FILE).is_file())
+    return sorted(
+        p.name
+        for p in SHIPPED_ROOT.iterdir()
+        if not p.name.startswith(".") and (p / CARD_FILE).is_file()  # not a packer's temporary
+    )
 
 
 def shipped_dir(name: str = DEFAULT) -> Path:
