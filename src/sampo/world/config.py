@@ -98,6 +98,9 @@ class WorldModelConfig:
     # inference; adding N(0, sigma^2) noise, sigma ~ U(0, coarse_noise) per transition, teaches
     # the finer scales not to lean on an exact coarse condition.
     coarse_noise: float = 0.0
+    # Motion-weighted L_Flow (ours; 0 = off, eq. 12 unchanged): cells that change between
+    # z_t^s and z_{t+1}^s weigh more, in proportion to the change (sampo.world.motion_weight).
+    flow_motion_weight: float = 0.0
     flow_weights: list[float] = field(default_factory=list)  # w_s (default 1)
     plan_weights: list[float] = field(default_factory=list)  # alpha_s (default 1)
     lambda_plan: float = 0.1
@@ -200,6 +203,7 @@ class WorldModelConfig:
         need(self.roll_ode_steps >= 1, "roll_ode_steps", "must be >= 1")
         need(all(0 <= s < n for s in self.cf_scales), "cf_scales", f"indices must be in [0, {n})")
         need(self.coarse_noise >= 0, "coarse_noise", "must be >= 0")
+        need(self.flow_motion_weight >= 0, "flow_motion_weight", "must be >= 0")
         need(self.noop_perturb >= 0, "noop_perturb", "must be >= 0")
         need(0 <= self.noop_perturb_frac <= 1, "noop_perturb_frac", "must be in [0, 1]")
         for key in ("lambda_plan", "lambda_cf", "lambda_noop", "lambda_roll", "cf_margin"):

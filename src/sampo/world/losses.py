@@ -29,6 +29,7 @@ from collections.abc import Sequence
 import torch
 import torch.nn.functional as F
 
+from sampo.world.motion_weight import motion_weights, weighted_mse
 from sampo.world.planner import PlannerCache
 
 
@@ -167,7 +168,14 @@ def world_model_loss(
     out = model.renderer(x_tau, tau, ctx, h_flat, a_flat, list(range(s_n)))
     err = [_mse(v, vs) for v, vs in zip(out.velocity, v_star)]  # (M,) per scale
     w = cfg.flow_w()
-    flow = sum(w[s] * err[s].mean() for s in range(s_n)) / s_n
+    flow_err = err
+    if cfg.flow_motion_weight > 0:  # ours: moving cells weigh more (sampo.world.motion_weight)
+        last = [z[:, : t - 1].flatten(0, 1) for z in gt]
+        flow_err = [
+            weighted_mse(v, vs, motion_weights(x, z, cfg.flow_motion_weight))
+            for v, vs, x, z in zip(out.velocity, v_star, x1, last)
+        ]
+    flow = sum(w[s] * flow_err[s].mean() for s in range(s_n)) / s_n
     terms["flow"] = flow
     for s in range(s_n):
         terms[f"flow_s{s}"] = err[s].mean()
