@@ -61,3 +61,49 @@ def test_reproduce_table5_runs_each_row_on_shared_inputs_and_resumes(tmp_path, c
     assert main(args) == 0  # a rerun finds both runs done
     assert "runs of" not in capsys.readouterr().out
     assert set(ROWS) >= {"continuous_renderer", "sampo_pp"}
+
+
+def test_sampo_row_comes_first_on_its_own_vq_tokenizer_with_the_same_budgets(tmp_path, capsys):
+    preset, protocol = tmp_path / "tiny.yaml", tmp_path / "tiny-protocol.yaml"
+    preset.write_text(yaml.safe_dump(TINY_PRESET))
+    protocol.write_text(yaml.safe_dump(TINY_PROTOCOL))
+    out = tmp_path / "t5"
+    args = ["reproduce", "table5", "--out", str(out), "--preset", str(preset), "--protocol",
+            str(protocol), "--rows", "sampo,continuous_renderer", "--seeds", "1", "--workers",
+            "1", "--budget-minutes", "1", "--quiet", "num_videos=2"]  # fmt: skip
+    assert main(args) == 0
+    table = json.loads((out / "table5.json").read_text())
+    sampo, base = table["rows"]
+    assert sampo["row"] == "sampo" and base["row"] == "continuous_renderer"
+    assert sampo["steps"] == base["steps"] == [3]  # the same world-model budget
+    # its own VQ tokenizer, trained once with the continuous tokenizer's budget
+    shared = out / "shared"
+    vq_cfg = yaml.safe_load((shared / "vq_tokenizer" / "config.yaml").read_text())["tokenizer"]
+    cont_cfg = yaml.safe_load((shared / "tokenizer" / "config.yaml").read_text())["tokenizer"]
+    assert vq_cfg["model"]["kind"] == "vq" and "kind" not in cont_cfg["model"]
+    for key in ("steps", "batch_size", "time_budget_minutes"):
+        assert vq_cfg["train"][key] == cont_cfg["train"][key]
+    world = yaml.safe_load((out / "runs" / "sampo" / "seed0" / "world" / "config.yaml").read_text())
+    assert world["model"]["family"] == "sampo"
+    result = json.loads((out / "runs" / "sampo" / "seed0" / "result.json").read_text())
+    assert result["tokenizer"] == str((shared / "vq_tokenizer").resolve())
+    # same metric definitions; No-op Res. has no control residual to measure: null, with why
+    m = sampo["metrics"]
+    assert 0 <= m["cf_acc"]["mean"] <= 100 and m["drift_100"]["mean"] > 0
+    assert m["noop_res"]["mean"] is None and "no velocity field" in sampo["notes"]["noop_res"]
+    assert "velocity" not in base["notes"].get("noop_res", "")  # its own reason, if any
+    assert "I3D" in base["notes"]["fvd"]  # every row's null cells keep their reason
+    assert all(d["row"] != "continuous_renderer" for d in table["directions"])  # not vs SAMPO
+    md = (out / "table5.md").read_text()
+    body = [line for line in md.splitlines() if line.startswith("| ")]
+    assert body[1].startswith("| SAMPO (conference) | single | affine (adaLN) | legacy |")
+    assert body[2].startswith("| Continuous renderer |")
+    assert "- SAMPO (conference), No-op Res (%): discrete next-scale prediction" in md
+    capsys.readouterr()
+    assert main(args) == 0  # a rerun finds both runs done and trains no tokenizer
+    again = capsys.readouterr().out
+    assert "runs of" not in again and "VQ tokenizer" not in again
+    assert main([*args, "--no-sampo"]) == 0  # the flag leaves the row out
+    assert [r["row"] for r in json.loads((out / "table5.json").read_text())["rows"]] == [
+        "continuous_renderer"
+    ]

@@ -4,6 +4,8 @@ evaluated on the same data, tokenizer budget and world-model budget as the SAMPO
 - :func:`train_vq_tokenizer`: the preset's ``tokenizer`` section (the continuous tokenizer's
   architecture, steps and wall-clock budget) with ``model.kind=vq``, trained once into a
   directory and shared by every seed (rerunning returns the finished run or resumes it);
+  :func:`tokenizer_budget` reads that budget off a trained continuous tokenizer, so that a
+  comparison on an existing run (``table5 --from RUN``) gives both tokenizers the same one;
 - :func:`run_sampo_baseline`: one seed: ``sampo train ... model.family=sampo`` under the
   preset's ``train`` / ``data`` sections and the world-model budget, then ``sampo eval`` on the
   held-out split; writes ``RUN/result.json`` in the layout of a table5 run (``row``, ``seed``,
@@ -22,6 +24,32 @@ from sampo.core.io import atomic_write_json, read_json
 
 ROW = "sampo"
 DEFAULT_METRICS = ("fvd", "psnr", "ssim", "lpips", "aa_cos", "cf_acc", "noop_res", "drift_100")
+BUDGET_KEYS = ("steps", "batch_size", "time_budget_minutes")
+
+
+def tokenizer_budget(tokenizer_run: str | Path) -> list[str]:
+    """The training budget of a finished ``sampo train-tokenizer`` run (its ``config.yaml``:
+    ``tokenizer.train.steps``, ``batch_size``, ``time_budget_minutes``) as ``train.*`` overrides
+    for :func:`train_vq_tokenizer`."""
+    import yaml
+
+    path = Path(tokenizer_run) / "config.yaml"
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: not found (a `sampo train-tokenizer` run directory?)")
+    try:
+        doc = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        raise ValueError(f"{path}: not valid YAML ({exc.__class__.__name__})") from None
+    train = ((doc or {}).get("tokenizer") or {}).get("train") if isinstance(doc, dict) else None
+    if not isinstance(train, dict):
+        raise ValueError(f"{path}: no tokenizer.train section")
+    out = []
+    for key in BUDGET_KEYS:
+        value = train.get(key)
+        if not isinstance(value, (int, float)) or isinstance(value, bool) or value < 0:
+            raise ValueError(f"{path}: tokenizer.train.{key} must be a number >= 0, got {value!r}")
+        out.append(f"train.{key}={value}")
+    return out
 
 
 def train_vq_tokenizer(

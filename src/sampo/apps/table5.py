@@ -3,12 +3,18 @@
 Every row is one configuration of the world model (``TABLE5_ROWS``: the flags of
 :mod:`sampo.world.config` and the self-forcing schedule), trained with the same data, the same
 frozen tokenizer and latent cache, and the same wall-clock budget, for several seeds; each run is
-then scored by ``sampo eval`` on the held-out test episodes. The table reports mean ± std over the
-seeds in the paper's layout, and, row after row, whether each metric moved in the direction the
-paper reports for that mechanism (:func:`paper_directions`).
+then scored by ``sampo eval`` on the held-out test episodes. The first row is the conference
+model SAMPO (``model.family=sampo``, :mod:`sampo.apps.sampo_baseline`; ``Table5Config.sampo``,
+``--no-sampo`` leaves it out): it needs discrete tokens, so it gets its own VQ tokenizer, trained
+once on the same data with the continuous tokenizer's budget (steps, batch, wall clock) and
+shared by its seeds, then the same world-model budget and evaluation as the other rows; a metric
+that cannot apply to it (No-op Res.: no control residual) is null with the reason. The table
+reports mean ± std over the seeds in the paper's layout, and, row after row, whether each metric
+moved in the direction the paper reports for that mechanism (:func:`paper_directions`).
 
 Layout of ``OUT``: ``shared/`` (data, tokenizer, latents: built as the quickstart builds them, or
-taken from ``--from RUN``), ``runs/ROW/seedK/`` (``world/``, ``eval/``, ``result.json``),
+taken from ``--from RUN``; ``shared/vq_tokenizer/`` for the SAMPO row), ``runs/ROW/seedK/``
+(``world/``, ``eval/``, ``result.json``),
 ``table5.json`` and ``table5.md``. A run whose ``result.json`` exists is skipped, an interrupted
 one resumes from its last checkpoint: rerunning the command continues where it stopped. Runs are
 spread over ``workers`` processes of one thread each.
@@ -25,71 +31,9 @@ from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
+from sampo.apps.table5_rows import METRICS, PAPER, ROWS, TABLE5_ROWS, Row  # noqa: F401
 from sampo.core.io import atomic_write_json, atomic_write_text, read_json
 from sampo.evaluation.report import aggregate
-
-TEACHER_FORCED = ["rollout.enabled=false"]
-
-
-@dataclass(frozen=True)
-class Row:
-    key: str
-    label: str
-    history: str
-    control: str
-    coordinates: str
-    rollout: str
-    objective: str
-    overrides: tuple[str, ...]
-
-
-_PASSIVE = ("model.action_mode=adaln", "model.rope=scale_index", "model.lambda_noop=0.0",
-            "model.lambda_cf=0.0", *TEACHER_FORCED)  # fmt: skip
-TABLE5_ROWS: list[Row] = [
-    Row("continuous_renderer", "Continuous renderer", "single", "passive cond.", "legacy",
-        "teacher-forced", "—", ("model.planner=single", *_PASSIVE)),
-    Row("temporal_planner", "+ temporal planner", "multi", "passive cond.", "legacy",
-        "teacher-forced", "—", _PASSIVE),
-    Row("acvf", "+ ACVF", "multi", "ACVF", "legacy", "teacher-forced", "—",
-        ("model.rope=scale_index", "model.lambda_noop=0.0", "model.lambda_cf=0.0",
-         *TEACHER_FORCED)),
-    Row("noop_calibration", "+ no-op calibration", "multi", "ACVF", "legacy", "teacher-forced",
-        "L_noop", ("model.rope=scale_index", "model.lambda_cf=0.0", *TEACHER_FORCED)),
-    Row("counterfactual", "+ counterfactual action", "multi", "ACVF", "legacy", "teacher-forced",
-        "L_noop + L_cf", ("model.rope=scale_index", *TEACHER_FORCED)),
-    Row("pc_rope", "+ PC-RoPE", "multi", "ACVF", "PC-RoPE", "teacher-forced", "L_noop + L_cf",
-        tuple(TEACHER_FORCED)),
-    Row("sampo_pp", "SAMPO++", "multi", "ACVF", "PC-RoPE", "rollout-aware",
-        "L_noop + L_cf + L_roll", ()),
-]  # fmt: skip
-ROWS = {r.key: r for r in TABLE5_ROWS}
-
-# metric key -> (column title, True when higher is better)
-METRICS = {
-    "fvd": ("FVD", False),
-    "psnr": ("PSNR", True),
-    "ssim": ("SSIM", True),
-    "lpips": ("LPIPS", False),
-    "aa_cos": ("AA_cos", True),
-    "action_gain": ("action gain", None),  # ours: best at 1, not monotone
-    "cf_acc": ("CF Acc (%)", True),
-    "noop_res": ("No-op Res (%)", False),
-    "drift_100": ("Drift_100", False),
-}
-# Table V of the paper (FVD_48, AA_cos, CF Acc, No-op Res, Drift_100): the reference directions
-PAPER = {
-    "continuous_renderer": {"fvd": 92.5, "aa_cos": 0.50, "cf_acc": 71.0, "noop_res": 20.0,
-                            "drift_100": 0.74},
-    "temporal_planner": {"fvd": 84.0, "aa_cos": 0.57, "cf_acc": 75.0, "noop_res": 17.0,
-                         "drift_100": 0.62},
-    "acvf": {"fvd": 78.5, "aa_cos": 0.71, "cf_acc": 87.0, "noop_res": 7.0, "drift_100": 0.55},
-    "noop_calibration": {"fvd": 76.8, "aa_cos": 0.73, "cf_acc": 88.0, "noop_res": 3.0,
-                         "drift_100": 0.53},
-    "counterfactual": {"fvd": 74.2, "aa_cos": 0.78, "cf_acc": 93.0, "noop_res": 3.0,
-                       "drift_100": 0.50},
-    "pc_rope": {"fvd": 69.0, "aa_cos": 0.79, "cf_acc": 93.0, "noop_res": 3.0, "drift_100": 0.39},
-    "sampo_pp": {"fvd": 64.8, "aa_cos": 0.81, "cf_acc": 94.0, "noop_res": 2.0, "drift_100": 0.28},
-}  # fmt: skip
 
 
 @dataclass
@@ -104,6 +48,11 @@ class Table5Config:
     workers: int = 2  # runs in parallel, one thread each
     eval_overrides: list[str] = field(default_factory=lambda: ["num_videos=32", "drift_videos=2"])
     progress: bool = True
+    sampo: bool = True  # False: leave the SAMPO row (and its VQ tokenizer) out
+
+    def selected(self) -> list[str]:
+        """The rows to run, in the order given (without SAMPO's when ``sampo`` is off)."""
+        return [r for r in self.rows if self.sampo or ROWS[r].family != "sampo"]
 
     def validate(self) -> None:
         unknown = [r for r in self.rows if r not in ROWS]
@@ -111,6 +60,8 @@ class Table5Config:
             raise ValueError(f"rows: unknown {unknown}; choose from {list(ROWS)}")
         if self.seeds < 1 or self.workers < 1 or self.budget_minutes <= 0:
             raise ValueError("seeds and workers must be >= 1 and budget_minutes > 0")
+        if not self.selected():
+            raise ValueError("rows: nothing to run (only SAMPO's row was chosen, with sampo off)")
 
 
 def shared_inputs(cfg: Table5Config) -> dict[str, Path]:
@@ -136,6 +87,15 @@ def _run_one(job: dict[str, Any]) -> dict[str, Any]:
     from sampo.world.train import load_world_config, train_world_model
 
     run, inputs = Path(job["run"]), {k: Path(v) for k, v in job["inputs"].items()}
+    if job["family"] == "sampo":
+        from sampo.apps.sampo_baseline import run_sampo_baseline
+
+        return run_sampo_baseline(
+            inputs["data"], inputs["vq_tokenizer"], run, preset=job["preset"],
+            budget_minutes=job["budget_minutes"], seed=job["seed"], protocol=job["protocol"],
+            eval_overrides=job["eval_overrides"], world_overrides=job["overrides"],
+            metric_keys=tuple(METRICS),
+        )  # fmt: skip
     t0 = time.time()
     cfg = load_world_config(job["preset"], job["overrides"])
     cfg.train.progress = False
@@ -148,7 +108,9 @@ def _run_one(job: dict[str, Any]) -> dict[str, Any]:
                        options=EvalOptions(progress=False, figures=False))  # fmt: skip
     result = {"row": job["row"], "seed": job["seed"], "steps": res.step,
               "train_seconds": res.train_time_s, "seconds": round(time.time() - t0, 1),
-              "metrics": {k: metrics.get(k) for k in METRICS}}  # fmt: skip
+              "metrics": {k: metrics.get(k) for k in METRICS},
+              "notes": {k: v for k, v in metrics.get("notes", {}).items()
+                        if k in METRICS}}  # fmt: skip
     atomic_write_json(run / "result.json", result)
     return result
 
@@ -175,17 +137,22 @@ def run_table5(cfg: Table5Config) -> dict[str, Any]:
     out = Path(cfg.out)
     inputs = {k: str(v) for k, v in shared_inputs(cfg).items()}
     jobs, results = [], []
-    for key in cfg.rows:
+    for key in cfg.selected():
+        row = ROWS[key]
         for seed in range(cfg.seeds):
             run = out / "runs" / key / f"seed{seed}"
             if (run / "result.json").exists():
                 results.append(read_json(run / "result.json"))
                 continue
-            over = [*ROWS[key].overrides, f"train.seed={seed}",
-                    f"train.time_budget_minutes={cfg.budget_minutes}"]  # fmt: skip
-            jobs.append({"row": key, "seed": seed, "run": str(run), "inputs": inputs,
-                         "preset": cfg.preset, "protocol": cfg.protocol, "overrides": over,
+            over = list(row.overrides)
+            if row.family != "sampo":  # run_sampo_baseline sets its seed and budget itself
+                over += [f"train.seed={seed}", f"train.time_budget_minutes={cfg.budget_minutes}"]
+            jobs.append({"row": key, "family": row.family, "seed": seed, "run": str(run),
+                         "inputs": inputs, "preset": cfg.preset, "protocol": cfg.protocol,
+                         "overrides": over, "budget_minutes": cfg.budget_minutes,
                          "eval_overrides": list(cfg.eval_overrides)})  # fmt: skip
+    if any(j["family"] == "sampo" for j in jobs):
+        inputs["vq_tokenizer"] = str(sampo_tokenizer(cfg, inputs))
     if jobs:
         print(f"[table5] {len(jobs)} runs of {cfg.budget_minutes:g} min on {cfg.workers} workers "
               f"({len(results)} already done)", flush=True)  # fmt: skip
@@ -199,23 +166,40 @@ def run_table5(cfg: Table5Config) -> dict[str, Any]:
     return table
 
 
+def sampo_tokenizer(cfg: Table5Config, inputs: dict[str, str]) -> Path:
+    """The SAMPO row's VQ tokenizer in ``OUT/shared/vq_tokenizer``: trained once (or resumed, or
+    found finished) on the shared data with the preset's tokenizer architecture and the budget
+    the continuous tokenizer was trained with."""
+    from sampo.apps.sampo_baseline import tokenizer_budget, train_vq_tokenizer
+
+    print("[table5] the SAMPO row's VQ tokenizer (the continuous tokenizer's budget)", flush=True)
+    return train_vq_tokenizer(inputs["data"], Path(cfg.out) / "shared" / "vq_tokenizer",
+                              preset=cfg.preset, overrides=tokenizer_budget(inputs["tokenizer"]),
+                              progress=cfg.progress)  # fmt: skip
+
+
 def build_table(results: list[dict[str, Any]], cfg: Table5Config) -> dict[str, Any]:
     rows = []
-    for key in cfg.rows:
+    for key in cfg.selected():
         runs = [r for r in results if r["row"] == key]
-        stats = {}
+        stats, notes = {}, {}
         for m in METRICS:
             mean, sd = aggregate([r["metrics"].get(m) for r in runs])
             stats[m] = {"mean": mean, "std": sd}
+            why = sorted({r["notes"][m] for r in runs if m in r.get("notes", {})})
+            if mean is None and why:
+                notes[m] = "; ".join(why)
         steps = [r["steps"] for r in runs]
-        rows.append({"row": key, "seeds": len(runs), "steps": steps, "metrics": stats})
+        rows.append({"row": key, "seeds": len(runs), "steps": steps, "metrics": stats,
+                     "notes": notes})  # fmt: skip
     return {"budget_minutes": cfg.budget_minutes, "preset": cfg.preset, "rows": rows,
             "directions": paper_directions(rows)}  # fmt: skip
 
 
 def paper_directions(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """For each row after the first and each metric that the paper's Table V changes there:
-    did ours move the same way? ``within_noise`` when the change is below the seeds' spread."""
+    did ours move the same way? ``within_noise`` when the change is below the seeds' spread.
+    (SAMPO has no entry in ``PAPER``, so nothing is compared across it.)"""
     out = []
     for prev, cur in zip(rows, rows[1:]):
         ref_a, ref_b = PAPER.get(prev["row"], {}), PAPER.get(cur["row"], {})
@@ -257,6 +241,15 @@ def render_table(table: dict[str, Any]) -> str:
         cells = [row.label, row.history, row.control, row.coordinates, row.rollout, row.objective,
                  steps, *[_cell(r["metrics"][m]) for m in METRICS]]  # fmt: skip
         lines.append("| " + " | ".join(cells) + " |")
+    nulls = [(ROWS[r["row"]].label, m, why) for r in table["rows"]
+             for m, why in r.get("notes", {}).items()]  # fmt: skip
+    if nulls:
+        lines += ["", "Empty cells (—) with a reason:", ""]
+        lines += [f"- {label}, {METRICS[m][0]}: {why}" for label, m, why in nulls]
+    if any(ROWS[r["row"]].family == "sampo" for r in table["rows"]):
+        lines += ["", "SAMPO (conference): its own VQ tokenizer, trained with the continuous "
+                  "tokenizer's budget; its latent-space metrics (AA_cos, action gain, CF Acc, "
+                  "Drift_100) are measured in that tokenizer's latent space."]  # fmt: skip
     lines += ["", "Row by row against the paper's direction (Table V):", ""]
     for d in table["directions"]:
         verdict = "as in the paper" if d["same_direction"] else "against the paper"

@@ -17,7 +17,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         "tokenizer and budget",
         description="Trains every row of Table V (same data, tokenizer, latent cache and "
         "wall-clock budget) for several seeds, evaluates each on the held-out test episodes "
-        "and writes OUT/table5.md and OUT/table5.json (mean ± std). Rerunning resumes.",
+        "and writes OUT/table5.md and OUT/table5.json (mean ± std). The first row is the "
+        "conference model SAMPO on its own VQ tokenizer (trained once with the continuous "
+        "tokenizer's budget; --no-sampo leaves both out). Rerunning resumes.",
     )
     t.add_argument("--out", required=True, metavar="DIR", help="output directory")
     t.add_argument("--from", dest="source", metavar="RUN",
@@ -30,6 +32,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="runs in parallel, one thread each (default 2)")  # fmt: skip
     t.add_argument("--rows", default=",".join(ROWS),
                    help=f"comma-separated rows (default all: {','.join(ROWS)})")  # fmt: skip
+    t.add_argument("--sampo", action=argparse.BooleanOptionalAction, default=True,
+                   help="the SAMPO (conference) row and its VQ tokenizer: one more tokenizer "
+                   "budget, and one more row of runs (default on)")  # fmt: skip
     t.add_argument("--preset", default="pusht-quick", help="preset (default pusht-quick)")
     t.add_argument("--protocol", default="pusht", help="evaluation protocol (default pusht)")
     t.add_argument("--quiet", action="store_true", help="no progress bars")
@@ -44,7 +49,7 @@ def _cmd_table5(a: argparse.Namespace) -> int:
     cfg = Table5Config(out=a.out, source=a.source, preset=a.preset, protocol=a.protocol,
                        rows=[r for r in a.rows.split(",") if r], seeds=a.seeds,
                        budget_minutes=a.budget_minutes, workers=a.workers,
-                       progress=not a.quiet)  # fmt: skip
+                       progress=not a.quiet, sampo=a.sampo)  # fmt: skip
     if a.overrides:
         cfg.eval_overrides = list(a.overrides)
     table = run_table5(cfg)
