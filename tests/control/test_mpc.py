@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 import torch
 
-import sampo.control.latent_score as latent_score
 from sampo.control.closed_loop import run_closed_loop
 from sampo.control.latent_score import WorldModelScorer
 from sampo.control.mpc import CPU_DEFAULTS, VP2_DEFAULTS, MPCController, PlannerConfig, optimize
@@ -137,10 +136,8 @@ def test_world_model_scorer_is_one_undecoded_rollout_equal_to_a_direct_one(world
     scorer.set_context(frames, acts)
     cands = np.random.default_rng(0).uniform(-2, 2, size=(7, 4, 2)).astype(np.float32)
     seen = []
-    orig = latent_score.rollout
-    monkeypatch.setattr(
-        latent_score, "rollout", lambda *a, **k: seen.append(a[2].shape) or orig(*a, **k)
-    )
+    orig = model.rollout  # the scorer rolls out through the model's own rollout
+    monkeypatch.setattr(model, "rollout", lambda *a, **k: seen.append(a[1].shape) or orig(*a, **k))
     monkeypatch.setattr(tok, "decode", lambda *a: pytest.fail("a planning rollout decoded a frame"))
     got = scorer(cands)
     assert seen == [(7, 4, 2)]

@@ -21,7 +21,7 @@ import torch
 
 from sampo.data.actions import ActionNormalizer
 from sampo.tokenizer.autoencoder import to_uint8
-from sampo.world.rollout import encode_context, rollout
+from sampo.world.rollout import encode_context
 
 OBJECTIVES = ("reward", "goal", "frames")
 
@@ -95,8 +95,8 @@ class WorldModelScorer:
         return np.concatenate(out)
 
     def _score(self, centred: torch.Tensor) -> np.ndarray:
-        res = rollout(
-            self.model, self._ctx, centred, context_actions=self._ctx_actions,
+        res = self.model.rollout(  # SAMPO++'s Algorithm 2, or SAMPO's (model.family=sampo)
+            self._ctx, centred, context_actions=self._ctx_actions,
             steps=self.steps, seed=self.seed, shared_noise=True, decode=False, dtype=self.dtype,
         )  # fmt: skip
         if self.objective == "reward":

@@ -11,6 +11,9 @@ at different lengths of history; its cost is one block per frame).
 
 The sampling noise x_0 is given by the caller (one draw per slot), so an environment's trajectory
 depends only on its own random stream and not on which other environments share the batch.
+
+:func:`make_stepper` picks the stepper of a model: this one for SAMPO++, :class:`~sampo.control.
+sampo_stepper.SampoStepper` (same interface) for the conference model (``model.family=sampo``).
 """
 
 from __future__ import annotations
@@ -189,3 +192,13 @@ class LatentStepper:
             return None
         z = [p[:, -1].float().to(self.device) for p in pyramid]
         return heads.proprio(z, [h.float() for h in slot.prev_states], slot.prev_action)
+
+
+def make_stepper(model, tokenizer, steps=None, solver: str | None = None, dtype=None):
+    """The stepper of ``model``: :class:`LatentStepper`, or for a SAMPO model (``family`` sampo)
+    :class:`~sampo.control.sampo_stepper.SampoStepper`."""
+    if getattr(model, "family", "sampo++") == "sampo":
+        from sampo.control.sampo_stepper import SampoStepper
+
+        return SampoStepper(model, tokenizer, steps, solver, dtype)
+    return LatentStepper(model, tokenizer, steps, solver, dtype)

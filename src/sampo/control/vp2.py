@@ -5,7 +5,8 @@ VP²'s MPC queries a model with ``model(batch)`` where ``batch["video"]`` is flo
 ``(N, n_ctx, H, W, C)`` in [0, 1] and ``batch["actions"]`` is ``(N, n_ctx - 1 + horizon, A)``
 (the actions between the context frames, then the planned ones), and reads the prediction of its
 ``base_prediction_modality`` from the returned dict: here ``{"rgb": float (N, horizon, H, W, C)
-in [0, 1]}``. The model also exposes ``num_context``.
+in [0, 1]}``. The model also exposes ``num_context``. Either family of world model works: the
+rollout is the model's own (``model.rollout``: SAMPO++'s Algorithm 2 or the conference model's).
 """
 
 from __future__ import annotations
@@ -14,7 +15,6 @@ import numpy as np
 import torch
 
 from sampo.data.actions import ActionNormalizer
-from sampo.world.rollout import rollout
 
 
 class VP2Predictor:
@@ -71,8 +71,8 @@ class VP2Predictor:
         size = self.max_batch or n
         out = []
         for i in range(0, n, size):
-            res = rollout(
-                self.model, frames[i : i + size], plan[i : i + size],
+            res = self.model.rollout(  # Algorithm 2 of SAMPO++, or SAMPO's (model.family)
+                frames[i : i + size], plan[i : i + size],
                 context_actions=ctx_actions[i : i + size] if c > 1 else None,
                 tokenizer=self.tokenizer, steps=self.steps, seed=self.seed,
             )  # fmt: skip

@@ -21,7 +21,7 @@ import numpy as np
 import torch
 from gymnasium import spaces
 
-from sampo.control.stepper import LatentStepper
+from sampo.control.stepper import make_stepper
 from sampo.core.config import ConfigError
 from sampo.data.actions import ActionNormalizer
 from sampo.data.meta import DatasetMeta
@@ -130,7 +130,7 @@ class WorldSpec:
             )
         self.model, self.tokenizer = model, tokenizer
         self.normalizer = ActionNormalizer.from_meta(meta)
-        self.stepper = LatentStepper(
+        self.stepper = make_stepper(
             model, tokenizer, list(cfg.ode_steps) or None, cfg.solver, cfg.dtype
         )
         self.image_shape = tuple(int(x) for x in meta.image_shape)

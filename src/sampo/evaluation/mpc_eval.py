@@ -194,7 +194,10 @@ def plan(checkpoint: str | Path, data: str | Path | None, out: str | Path,
     cfg.validate()
     world = open_pusht_world(checkpoint, data)
     if "world_model" in cfg.methods and cfg.objective == "reward" and not world.heads["reward"]:
-        raise ValueError(f"{checkpoint}: objective=reward needs a reward head; use shaped or goal")
+        raise ValueError(
+            f"{checkpoint}: objective=reward needs a reward head ({world.no_head('reward')}); "
+            "use shaped or goal"
+        )
     out = Path(out)
     parts = out / "parts"
     parts.mkdir(parents=True, exist_ok=True)

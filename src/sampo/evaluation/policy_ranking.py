@@ -121,7 +121,10 @@ def uses_head(world: PushTWorld, cfg: RankingConfig) -> bool:
     """Whether the proprioception head gives the agent position inside the model (and so the
     policies get ``agent_pos`` in both runs): ``auto`` uses it where the model has one."""
     if cfg.agent_source == "head" and not world.heads["proprio"]:
-        raise ValueError("simulate.agent_source=head: the model has no proprioception head")
+        raise ValueError(
+            f"simulate.agent_source=head: the model has no proprioception head "
+            f"({world.no_head('proprio')})"
+        )
     return world.heads["proprio"] and cfg.agent_source != "detector"
 
 
@@ -271,8 +274,8 @@ def simulate(
     world = open_pusht_world(checkpoint, data)
     if not world.heads["reward"]:
         raise ValueError(
-            f"{checkpoint}: simulate needs a reward head (model.reward_head=true): the imagined "
-            "coverage is read from it"
+            f"{checkpoint}: simulate needs a reward head ({world.no_head('reward')}): the "
+            "imagined coverage is read from it"
         )
     out = Path(out)
     parts = out / "parts"

@@ -53,6 +53,15 @@ class PushTWorld:
             "proprio": h.proprio is not None,
         }
 
+    def no_head(self, head: str) -> str:
+        """Why the model lacks the task head ``head`` (reward | success | proprio), for errors:
+        the conference model SAMPO has none; a SAMPO++ model was trained without it."""
+        if getattr(self.model, "family", "sampo++") == "sampo":
+            return "the conference model (model.family=sampo) has no task heads"
+        flag = {"reward": "reward_head=true", "success": "success_head=true",
+                "proprio": "proprio_dim > 0"}[head]  # fmt: skip
+        return f"train it with model.{flag}"
+
 
 def resolve_data(checkpoint: str | Path, data: str | Path | None) -> Path:
     """``data``, or the store named by the run's ``config.yaml`` (``data.dir``)."""

@@ -79,6 +79,10 @@ class SampoConfig:
         return False  # no control residual: No-op Res. is null for SAMPO
 
     @property
+    def proprio_dim(self) -> int:
+        return 0  # no proprioception head (nor reward / success heads)
+
+    @property
     def action_mode(self) -> str:
         return "adaln"
 

@@ -15,7 +15,9 @@ The interface is the one of ``WorldModel`` that rollouts, checks and the evaluat
 pyramids ``[(B, T, C, s, s)]`` (normalised, as the VQ tokenizer's ``encode`` gives them), centred
 actions, ``pool`` (Pool_s of eq. 7), ``rollout`` (:mod:`sampo.world.sampo.rollout`) and
 ``save_pretrained`` / ``from_pretrained``. There is no velocity field, hence no drift / control
-split (No-op Res. and E_s(a) are null for it).
+split (No-op Res. and E_s(a) are null for it), and no task heads (the reward / success /
+proprioception heads of section III-F are SAMPO++'s): ``heads`` is there with every head None,
+as for a SAMPO++ model trained without them, so the learned-simulator code reads it alike.
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ import torch.nn.functional as F
 
 from sampo.tokenizer.pyramid import build_pyramid
 from sampo.world.config import WorldModelConfig
+from sampo.world.heads import TaskHeads
 from sampo.world.layers import MLP
 from sampo.world.losses import history_windows
 from sampo.world.planner import TemporalPlanner
@@ -76,6 +79,7 @@ class SampoModel(nn.Module):
         self.action_emb = MLP(cfg.action_dim, d, d) if cfg.action_conditioned else None
         self.motion = MotionPromptEncoder(d) if cfg.motion_prompts else None
         self.transformer = NextScaleTransformer(cfg)
+        self.heads = TaskHeads(planner_config(cfg))  # no heads: reward, success, proprio None
 
     # the input checks are WorldModel's (they read only cfg)
     check_latents = WorldModel.check_latents
