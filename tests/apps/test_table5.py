@@ -83,6 +83,7 @@ def test_sampo_row_comes_first_on_its_own_vq_tokenizer_with_the_same_budgets(tmp
     assert vq_cfg["model"]["kind"] == "vq" and "kind" not in cont_cfg["model"]
     for key in ("steps", "batch_size", "time_budget_minutes"):
         assert vq_cfg["train"][key] == cont_cfg["train"][key]
+    assert table["tokenizers"]["vq"]["steps"] == table["tokenizers"]["continuous"]["steps"] == 6
     world = yaml.safe_load((out / "runs" / "sampo" / "seed0" / "world" / "config.yaml").read_text())
     assert world["model"]["family"] == "sampo"
     result = json.loads((out / "runs" / "sampo" / "seed0" / "result.json").read_text())
@@ -99,6 +100,7 @@ def test_sampo_row_comes_first_on_its_own_vq_tokenizer_with_the_same_budgets(tmp
     assert body[1].startswith("| SAMPO (conference) | single | affine (adaLN) | legacy |")
     assert body[2].startswith("| Continuous renderer |")
     assert "- SAMPO (conference), No-op Res (%): discrete next-scale prediction" in md
+    assert "- vq tokenizer: 6 steps in" in md
     capsys.readouterr()
     assert main(args) == 0  # a rerun finds both runs done and trains no tokenizer
     again = capsys.readouterr().out

@@ -161,6 +161,10 @@ def run_table5(cfg: Table5Config) -> dict[str, Any]:
                   f"CF Acc {r['metrics'].get('cf_acc')}", flush=True)  # fmt: skip
             results.append(r)
     table = build_table(results, cfg)
+    if any(ROWS[k].family == "sampo" for k in cfg.selected()):
+        vq = Path(inputs.get("vq_tokenizer") or out / "shared" / "vq_tokenizer")
+        table["tokenizers"] = {"continuous": _tokenizer_run(Path(inputs["tokenizer"])),
+                               "vq": _tokenizer_run(vq)}  # fmt: skip
     atomic_write_json(out / "table5.json", table)
     atomic_write_text(out / "table5.md", render_table(table))
     return table
@@ -176,6 +180,16 @@ def sampo_tokenizer(cfg: Table5Config, inputs: dict[str, str]) -> Path:
     return train_vq_tokenizer(inputs["data"], Path(cfg.out) / "shared" / "vq_tokenizer",
                               preset=cfg.preset, overrides=tokenizer_budget(inputs["tokenizer"]),
                               progress=cfg.progress)  # fmt: skip
+
+
+def _tokenizer_run(run: Path) -> dict[str, Any]:
+    """Steps, training seconds and held-out PSNR of a tokenizer run (its ``metrics.json``; empty
+    where it is gone)."""
+    if not (run / "metrics.json").exists():
+        return {}
+    m = read_json(run / "metrics.json", "tokenizer metrics")
+    return {"steps": m.get("steps"), "train_seconds": m.get("train_seconds"),
+            "psnr": m.get("psnr"), "time_budget_bound": m.get("time_budget_bound")}  # fmt: skip
 
 
 def build_table(results: list[dict[str, Any]], cfg: Table5Config) -> dict[str, Any]:
@@ -250,6 +264,10 @@ def render_table(table: dict[str, Any]) -> str:
         lines += ["", "SAMPO (conference): its own VQ tokenizer, trained with the continuous "
                   "tokenizer's budget; its latent-space metrics (AA_cos, action gain, CF Acc, "
                   "Drift_100) are measured in that tokenizer's latent space."]  # fmt: skip
+        for kind, t in table.get("tokenizers", {}).items():
+            psnr = "—" if t.get("psnr") is None else f"{t['psnr']:.2f} dB"
+            lines.append(f"- {kind} tokenizer: {t.get('steps')} steps in "
+                         f"{t.get('train_seconds')} s, held-out PSNR {psnr}")  # fmt: skip
     lines += ["", "Row by row against the paper's direction (Table V):", ""]
     for d in table["directions"]:
         verdict = "as in the paper" if d["same_direction"] else "against the paper"
