@@ -1,5 +1,7 @@
-"""``WorldModelEnv``: a Gymnasium environment whose dynamics are a trained SAMPO++ world model
-(the learned simulator of paper section III-F, eq. 25-27).
+"""``WorldModelEnv``: a Gymnasium environment whose dynamics are a trained world model, SAMPO++
+or the conference model SAMPO (``model.family=sampo``, stepped by :class:`~sampo.control.
+sampo_stepper.SampoStepper`; it has no task heads) (the learned simulator of paper section III-F,
+eq. 25-27).
 
 - ``reset(seed, options)`` starts from real context frames: ``options={"episode": i, "start": t}``
   of the episode store, or ``{"frames": (Tc, H, W, 3) uint8, "actions": (Tc-1, A)}`` given by
