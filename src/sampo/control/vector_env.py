@@ -3,9 +3,10 @@
 A ``gymnasium.vector.VectorEnv`` over one world model: every ``step`` generates the next frame of
 all running environments in ONE batched renderer pass (:class:`~sampo.control.stepper.
 LatentStepper`, or ``SampoStepper`` for a SAMPO model; incremental through each environment's
-key/value cache) and decodes them in one batch. It behaves as ``SyncVectorEnv`` of N :class:`~sampo.control.world_env.WorldModelEnv` with
-the same seeds (a test checks it): ``reset(seed=s)`` seeds environment i with ``s + i`` (or a list
-of seeds), each draws its contexts and its sampling noise from its own stream, and the autoreset
+key/value cache) and decodes them in one batch. It behaves as ``SyncVectorEnv`` of N
+:class:`~sampo.control.world_env.WorldModelEnv` with the same seeds (a test checks it):
+``reset(seed=s)`` seeds environment i with ``s + i`` (or a list of seeds), each draws its contexts
+and its sampling noise from its own stream, and the autoreset
 mode is Gymnasium's (``metadata["autoreset_mode"]``):
 
 - ``NEXT_STEP`` (the default, as in Gymnasium >= 1.0): an environment that ended is reset on the
