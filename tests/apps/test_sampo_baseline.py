@@ -6,9 +6,10 @@ from __future__ import annotations
 
 import json
 
+import pytest
 import yaml
 
-from sampo.apps.sampo_baseline import run_sampo_baseline, train_vq_tokenizer
+from sampo.apps.sampo_baseline import run_sampo_baseline, tokenizer_budget, train_vq_tokenizer
 from sampo.tokenizer.autoencoder import Tokenizer
 from tests.helpers.tiny_world import write_square_store
 from tests.test_quickstart import TINY_PRESET, TINY_PROTOCOL
@@ -38,3 +39,20 @@ def test_sampo_row_trains_a_vq_tokenizer_and_scores_one_seed(tmp_path):
     assert cfg["model"]["family"] == "sampo" and cfg["train"]["seed"] == 1
     assert json.loads((run / "result.json").read_text()) == result
     assert run_sampo_baseline(data, vq, run, preset=str(preset)) == result  # read back
+
+
+def test_tokenizer_budget_reads_the_continuous_runs_config_and_names_a_bad_field(tmp_path):
+    run = tmp_path / "tok"
+    with pytest.raises(FileNotFoundError, match="config.yaml"):
+        tokenizer_budget(run)
+    run.mkdir()
+    train = {"steps": 600, "batch_size": 16, "time_budget_minutes": 14.0}
+    (run / "config.yaml").write_text(yaml.safe_dump({"tokenizer": {"train": train}}))
+    assert tokenizer_budget(run) == [
+        "train.steps=600", "train.batch_size=16", "train.time_budget_minutes=14.0"
+    ]  # fmt: skip
+    (run / "config.yaml").write_text(
+        yaml.safe_dump({"tokenizer": {"train": {**train, "steps": "many"}}})
+    )
+    with pytest.raises(ValueError, match=r"config.yaml: tokenizer.train.steps must be a number"):
+        tokenizer_budget(run)

@@ -109,3 +109,12 @@ def test_sampo_row_comes_first_on_its_own_vq_tokenizer_with_the_same_budgets(tmp
     assert [r["row"] for r in json.loads((out / "table5.json").read_text())["rows"]] == [
         "continuous_renderer"
     ]
+
+
+def test_sampo_flag_selects_the_row_and_refuses_an_empty_selection(tmp_path, capsys):
+    assert Table5Config().selected()[0] == "sampo" and "sampo" in ROWS  # first, on by default
+    assert "sampo" not in Table5Config(sampo=False).selected()
+    out = tmp_path / "t5"
+    assert main(["reproduce", "table5", "--out", str(out), "--rows", "sampo", "--no-sampo"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "nothing to run" in err and not out.exists()
