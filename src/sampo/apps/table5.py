@@ -151,7 +151,7 @@ def run_table5(cfg: Table5Config) -> dict[str, Any]:
                          "inputs": inputs, "preset": cfg.preset, "protocol": cfg.protocol,
                          "overrides": over, "budget_minutes": cfg.budget_minutes,
                          "eval_overrides": list(cfg.eval_overrides)})  # fmt: skip
-    if any(j["family"] == "sampo" for j in jobs):
+    if any(j["family"] == "sampo" for j in jobs):  # every job holds this same ``inputs`` dict
         inputs["vq_tokenizer"] = str(sampo_tokenizer(cfg, inputs))
     if jobs:
         print(f"[table5] {len(jobs)} runs of {cfg.budget_minutes:g} min on {cfg.workers} workers "
