@@ -19,6 +19,7 @@ import torch
 from tqdm import tqdm
 
 from sampo.tokenizer.pyramid import build_pyramid
+from sampo.world.sampler import sampler_for, supports
 
 
 @dataclass
@@ -42,11 +43,18 @@ def fast_bf16_available(device: torch.device) -> bool:
     return False
 
 
-def inference_autocast(dtype: str, device: torch.device):
-    """The autocast context for ``dtype`` (auto | float32 | bfloat16) on ``device``."""
+def resolve_dtype(dtype: str, device: torch.device) -> torch.dtype:
+    """``auto | float32 | bfloat16`` -> the torch dtype of the matmuls on ``device``."""
     if dtype == "auto":
         dtype = "bfloat16" if fast_bf16_available(device) else "float32"
-    if dtype == "float32":
+    if dtype not in ("float32", "bfloat16"):
+        raise ValueError(f"dtype: must be auto | float32 | bfloat16, got {dtype!r}")
+    return torch.float32 if dtype == "float32" else torch.bfloat16
+
+
+def inference_autocast(dtype: str, device: torch.device):
+    """The autocast context for ``dtype`` (auto | float32 | bfloat16) on ``device``."""
+    if resolve_dtype(dtype, device) == torch.float32:
         return contextlib.nullcontext()
     return torch.autocast(device_type=device.type, dtype=torch.bfloat16)
 
@@ -85,6 +93,9 @@ def rollout(
     decode: bool = True,
     dtype: str | None = None,
     incremental: bool = True,
+    fast: bool = True,
+    compile: bool = False,
+    fused: bool = False,
     progress: bool = False,
 ) -> RolloutOutput:
     """Algorithm 2.
@@ -96,7 +107,14 @@ def rollout(
     context frames (required when Tc > 1 and the model is action-conditioned). Action-free
     models take ``actions=None`` and ``horizon``. ``seed`` / ``generator`` make the noise
     reproducible. ``incremental=False`` recomputes the planner over the whole history at every
-    step (a check of the cache). The tokenizer needs ``encode(uint8 (N, H, W, 3)) -> f0`` and
+    step (a check of the cache). ``fast`` (default) samples each frame on the restructured path of
+    :mod:`sampo.world.sampler` (held, prepacked weights; flow-time tables), which computes the
+    same numbers (bit-identical in bf16, to float32 rounding in float32); ``fast=False`` runs
+    the reference :meth:`WorldModel.sample_next`. On the fast path, ``compile`` runs the
+    renderer's velocity network through ``torch.compile`` (one compilation per scale and batch
+    size, so it pays off over many rollouts) and ``fused`` (bf16) fuses the MLP's GELU into its
+    matmul and uses the fused attention kernel; both agree with the reference to bf16 rounding,
+    not bit for bit. The tokenizer needs ``encode(uint8 (N, H, W, 3)) -> f0`` and
     ``decode(f0 (N, C, h, w)) -> (N, 3, H, W)``.
     """
     cfg = model.cfg
@@ -124,7 +142,12 @@ def rollout(
     if generator is None and seed is not None:
         generator = torch.Generator().manual_seed(seed)
 
-    with inference_autocast(dtype or cfg.inference_dtype, dev):
+    dtype = dtype or cfg.inference_dtype
+    sample_next = model.sample_next
+    if fast and supports(model):
+        sampler = sampler_for(model, resolve_dtype(dtype, dev), fused=fused, compile=compile)
+        sample_next = sampler.sample_next
+    with inference_autocast(dtype, dev):
         # ---- encode and plan the context once (batch b)
         cache = model.init_cache()
         for i in range(tc):
@@ -152,8 +175,8 @@ def rollout(
                     for s in cfg.scales
                 ]
             hwin = [model.history_frames(fr) for fr in hist]
-            nxt = model.sample_next(states, hwin, a, noise=noise, generator=generator,
-                                    steps=steps, solver=solver)  # fmt: skip
+            nxt = sample_next(states, hwin, a, noise=noise, generator=generator,
+                              steps=steps, solver=solver)  # fmt: skip
             gen.append(nxt.latents)
             used_states.append([h.float() for h in states])
             drifts.append(nxt.drift)

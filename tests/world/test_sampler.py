@@ -1,0 +1,159 @@
+"""The fast inference path (sampo.world.sampler) computes what the reference path computes: bit for
+bit in bf16 (held, prepacked weights, flow-time tables and the other restructurings change no
+rounding), to float32 rounding in float32, to bf16 rounding with ``fused`` and under
+``torch.compile``; its weight cache follows in-place updates; unsupported modes fall back."""
+
+from __future__ import annotations
+
+import warnings
+
+import pytest
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from sampo.world.packed import PackedLinear
+from sampo.world.sampler import sampler_for, supports
+from tests.world.testkit import actions, perturb, pyramid, tiny_model
+
+TC, HORIZON = 2, 3
+CONFIGS = {
+    "acvf": dict(),
+    "heun_delta_history": dict(ode_solver="heun", flow_target="delta", renderer_history=2),
+    "adaln_no_rope": dict(action_mode="adaln", rope="none"),
+    "concat_scale_index": dict(action_mode="concat", rope="scale_index", planner="single"),
+    "acvf_head_only": dict(acvf_in_blocks=False, sample_temperature=0.5),
+    "action_free": dict(action_conditioned=False),
+}
+
+
+def _model(**overrides):
+    return perturb(tiny_model(seed=2, **overrides), std=0.2, seed=3).eval()
+
+
+def _rollouts(model, dtype, b=1, n=3, **fast_kw):
+    ctx = pyramid(b, TC, seed=5)
+    kw = dict(seed=11, dtype=dtype, return_velocities=True)
+    if model.cfg.action_conditioned:
+        kw.update(actions=actions(n, HORIZON, seed=6), context_actions=actions(b, TC - 1, seed=7))
+    else:
+        kw.update(actions=None, horizon=HORIZON)
+    ref = model.rollout(ctx, fast=False, **kw)
+    fast = model.rollout(ctx, fast=True, **fast_kw, **kw)
+    return ref, fast
+
+
+def _parts(out):
+    parts = list(out.latents)
+    if out.drift is not None:
+        parts += list(out.drift) + list(out.control)
+    return parts
+
+
+def _gap(a, b) -> float:
+    return max(float((x - y).abs().max()) for x, y in zip(_parts(a), _parts(b)))
+
+
+@pytest.mark.parametrize("name", list(CONFIGS))
+@pytest.mark.parametrize("b,n", [(1, 3), (2, 2)], ids=["shared_context", "batch"])
+def test_bf16_fast_path_is_bit_identical(name, b, n):
+    model = _model(**CONFIGS[name])
+    ref, fast = _rollouts(model, "bfloat16", b, n)
+    assert all(torch.equal(x, y) for x, y in zip(_parts(ref), _parts(fast)))
+    assert (ref.drift is None) == (not model.cfg.uses_acvf)
+    assert float(ref.latents[-1].std()) > 0.05  # not a vacuous (constant) rollout
+
+
+@pytest.mark.parametrize("name", list(CONFIGS))
+def test_fp32_fast_path_matches_to_float32_rounding(name):
+    model = _model(**CONFIGS[name])
+    ref, fast = _rollouts(model, "float32")
+    # MKL picks other kernels for the few rows of the batched time table: last-bit differences
+    assert _gap(ref, fast) < 2e-5
+
+
+def test_fp32_velocity_network_is_bit_identical_on_one_step():
+    """With one time and batch 1 the time table has the reference's row counts: the restructured
+    network (held weights, one-call rotary, value-only single-token attention) is then exact."""
+    model = _model()
+    r, sampler = model.renderer, sampler_for(model, torch.float32)
+    for s, side in enumerate(model.cfg.scales):
+        ctx = torch.randn(1, r.context_channels, side, side)
+        x = torch.randn(1, model.cfg.latent_channels, side, side)
+        state, act, tau = torch.randn(1, 1, model.cfg.planner_dim), torch.randn(1, 2), 0.3
+        with torch.no_grad():
+            plan = r.prepare([ctx], state, act, [s])
+            want = r.velocity([x], torch.full((1, 1), tau), plan)
+            got = sampler.velocity(x, plan, sampler.time_table(plan, torch.tensor([tau]))[0])
+        assert torch.equal(want.velocity[0], got[0])
+        assert torch.equal(want.control_residual[0], got[2])
+
+
+@pytest.mark.parametrize("name", ["acvf", "heun_delta_history"])
+def test_fused_bf16_path_matches_to_bf16_rounding(name):
+    model = _model(**CONFIGS[name])
+    ref, fused = _rollouts(model, "bfloat16", fused=True)
+    scale = max(float(x.abs().max()) for x in ref.latents)
+    assert _gap(ref, fused) < 0.05 * scale  # a few bf16 ulps, carried through 3 frames
+    assert not all(torch.equal(x, y) for x, y in zip(ref.latents, fused.latents))
+
+
+def test_sampler_cache_follows_weight_updates():
+    model = _model()
+    _rollouts(model, "bfloat16")
+    first = sampler_for(model, torch.bfloat16)
+    assert sampler_for(model, torch.bfloat16) is first
+    with torch.no_grad():  # an optimiser step updates weights in place
+        model.renderer.blocks[0].mlp.fc1.weight.mul_(1.5)
+    assert sampler_for(model, torch.bfloat16) is not first
+    ref, fast = _rollouts(model, "bfloat16")
+    assert all(torch.equal(x, y) for x, y in zip(ref.latents, fast.latents))
+
+
+def test_crossattn_baseline_falls_back_to_the_reference_path():
+    model = _model(action_mode="crossattn")
+    assert not supports(model)
+    ref, fast = _rollouts(model, "float32")
+    assert all(torch.equal(x, y) for x, y in zip(ref.latents, fast.latents))
+
+
+def test_failing_compile_warns_and_runs_eagerly(monkeypatch):
+    model = _model()
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("no compiler here")
+
+    monkeypatch.setattr(torch, "compile", broken)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        ref, fast = _rollouts(model, "bfloat16", compile=True)
+    assert any("running eagerly" in str(w.message) for w in caught)
+    assert all(torch.equal(x, y) for x, y in zip(ref.latents, fast.latents))
+
+
+@pytest.mark.slow
+def test_compiled_path_matches_to_bf16_rounding():
+    pytest.importorskip("torch._inductor")
+    model = _model(scales=[1, 2], ode_steps=[2, 2], planner_grid=2)
+    ref, comp = _rollouts(model, "bfloat16", compile=True)
+    scale = max(float(x.abs().max()) for x in ref.latents)
+    assert _gap(ref, comp) < 0.05 * scale
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
+@pytest.mark.parametrize("bias", [True, False])
+def test_packed_linear_gives_the_bits_of_f_linear(dtype, bias):
+    torch.manual_seed(0)
+    lin = nn.Linear(24, 36, bias=bias)
+    packed = PackedLinear(lin, dtype)
+    value = PackedLinear(lin, dtype, rows=slice(24, 36))
+    w = lin.weight.detach().to(dtype)
+    b = None if lin.bias is None else lin.bias.detach().to(dtype)
+    for shape in [(1, 24), (3, 24), (2, 5, 24), (40, 24)]:
+        x = torch.randn(shape).to(dtype)
+        assert torch.equal(packed(x), F.linear(x, w, b))
+        assert torch.equal(value(x), F.linear(x, w[24:], None if b is None else b[24:]))
+    xt = torch.randn(7, 2, 24).to(dtype).transpose(0, 1)  # non-contiguous: made row-major
+    assert torch.equal(packed(xt), F.linear(xt.contiguous(), w, b))
+    x1 = torch.randn(1, 24, 1).to(dtype).transpose(1, 2)  # one token of a (B, C, 1, 1) map
+    assert torch.equal(packed(x1), F.linear(x1.contiguous(), w, b))
