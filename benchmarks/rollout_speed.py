@@ -1,193 +1,207 @@
-"""Benchmark: rollout speed of the world model (Algorithm 2) of a preset, with random weights.
+"""Benchmark: rollout speed of the world model (Algorithm 2), model FLOPs and the fraction of the
+measured matmul peak, with random weights.
 
-Two settings, in float32 and, where the device has fast bfloat16 matmul, in bf16 autocast:
+Two settings, in float32 and bf16, for each inference path (``reference``: ``fast=False``;
+``fast``: the default; ``fused``: bf16 with the GELU in its matmul and fused attention;
+``compiled`` with ``--compile``):
 
 - video: batch 1, ``--context`` frames encoded by the tokenizer, a ``--horizon`` step rollout,
   decoded to frames (generated frames/s);
 - mpc: ``--candidates`` action sequences sharing one context (encoded and planned once), a
-  ``--mpc-horizon`` step rollout in latent space (imagined frames/s; ``--decode-candidates`` adds
-  decoding).
+  ``--mpc-horizon`` step rollout in latent space (imagined frames/s).
 
-Speed does not depend on the weights, so the model is untrained; the tokenizer is the real
-``sampo.tokenizer.autoencoder.Tokenizer`` with its default config (random weights too).
+Model FLOPs per frame are counted (torch's FLOP counter, matmuls and convolutions) on the
+reference path: the marginal cost of one more generated frame (planner step + renderer ODE), and
+the decoder's cost per decoded frame. The matmul peak is the best FLOP/s of a square matmul
+measured in the same process around the runs; the fraction is model FLOP/s over that peak of
+the same dtype. Figures are medians over ``--repeats`` interleaved runs, by wall clock and by
+process CPU time, with the load average beside them (the machine is shared).
 
-    .venv/bin/python benchmarks/rollout_speed.py                 # full run
-    .venv/bin/python benchmarks/rollout_speed.py --quick         # a few seconds: does it run?
+    python benchmarks/rollout_speed.py --issue13 --threads 1       # the configuration of issue 13
+    python benchmarks/rollout_speed.py                             # the pusht-quick preset
+    python benchmarks/rollout_speed.py --quick                     # seconds: does it run?
 
-Writes benchmarks/results/rollout_speed.json (``--out``) atomically: the command line, torch
-version, thread count, device, settings and the numbers.
+Writes benchmarks/results/rollout_speed.json (``--out``) atomically.
 """
 
 from __future__ import annotations
 
 import argparse
-import platform
 import shlex
-import statistics
 import sys
-import time
 from pathlib import Path
 
 import torch
 
-from sampo.core.config import load_config
-from sampo.core.io import atomic_write_json
-from sampo.world import WorldModel, WorldModelConfig, fast_bf16_available
-from sampo.tokenizer.autoencoder import Tokenizer
-from sampo.tokenizer.config import TokenizerConfig
+sys.path.insert(0, str(Path(__file__).parent))
+from speed_common import (  # noqa: E402
+    count_flops,
+    issue_config,
+    load_average,
+    machine,
+    matmul_peak,
+    median,
+    timed,
+    tune_malloc,
+)
+
+from sampo.core.config import load_config  # noqa: E402
+from sampo.core.io import atomic_write_json  # noqa: E402
+from sampo.tokenizer.autoencoder import Tokenizer  # noqa: E402
+from sampo.tokenizer.config import TokenizerConfig  # noqa: E402
+from sampo.world import WorldModel, WorldModelConfig, fast_bf16_available  # noqa: E402
 
 RESULTS = Path(__file__).parent / "results"
+PATHS = {
+    "reference": dict(fast=False),
+    "fast": dict(fast=True),
+    "fused": dict(fast=True, fused=True),
+    "compiled": dict(fast=True, compile=True, fused=True),
+}
 
 
-def _sync(device: torch.device) -> None:
-    if device.type == "cuda":
-        torch.cuda.synchronize(device)
+def model_flops(model, tokenizer, context: int) -> dict:
+    """FLOPs of one more generated frame (batch 1) and of decoding one frame."""
+    cfg = model.cfg
+    z = [torch.randn(1, context, cfg.latent_channels, s, s) for s in cfg.scales]
+    acts = torch.zeros(1, 2, cfg.action_dim)
+    ctx_act = torch.zeros(1, context - 1, cfg.action_dim)
 
+    def run(h):
+        return lambda: model.rollout(z, acts[:, :h], context_actions=ctx_act, dtype="float32",
+                                     decode=False, fast=False, seed=0)  # fmt: skip
 
-def _time_rollout(
-    model, tokenizer, device, *, batch, context, horizon, dtype, decode, repeats, warmup, seed
-) -> list[float]:
-    """Seconds of ``repeats`` rollouts of ``batch`` candidates sharing one context."""
-    g = torch.Generator().manual_seed(seed)
-    size = tokenizer.cfg.image_size
-    frames = torch.randint(0, 256, (1, context, size, size, 3), dtype=torch.uint8, generator=g)
-    a_dim = model.cfg.action_dim
-    plan = (torch.rand(batch, horizon, a_dim, generator=g) * 2 - 1).to(device)
-    ctx_act = (torch.rand(1, context - 1, a_dim, generator=g) * 2 - 1).to(device)
-    kw = dict(context_actions=ctx_act, tokenizer=tokenizer, dtype=dtype, decode=decode)
-    for i in range(warmup):  # first calls pay for allocation / kernel selection
-        model.rollout(frames, plan[:, : min(2, horizon)], seed=seed + i, **kw)
-    times = []
-    for i in range(repeats):
-        _sync(device)
-        t0 = time.perf_counter()
-        out = model.rollout(frames, plan, seed=seed + 100 + i, **kw)
-        _sync(device)
-        times.append(time.perf_counter() - t0)
-        if not all(torch.isfinite(z).all() for z in out.latents):
-            raise RuntimeError(f"rollout ({batch} x {horizon}, {dtype}) gave NaN or inf")
-    return times
-
-
-def preset_line(args, device: torch.device) -> str:
-    return (
-        f"preset {args.preset} on {device} ({torch.get_num_threads()} threads, torch "
-        f"{torch.__version__}); median of {args.repeats} run(s)"
-    )
+    frame = count_flops(run(2)) - count_flops(run(1))
+    f0 = torch.randn(1, cfg.latent_channels, cfg.scales[-1], cfg.scales[-1])
+    decode = count_flops(lambda: tokenizer.decode(f0))
+    return {"per_generated_frame": frame, "per_decoded_frame": decode}
 
 
 def main(argv: list[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--preset", default="pusht-quick", help="preset with a 'model' section")
-    ap.add_argument("--device", default="auto", help="auto | cpu | cuda[:i]")
-    ap.add_argument("--threads", type=int, default=1, help="torch CPU threads")
-    ap.add_argument(
-        "--dtypes", default="auto", help="auto (float32, plus bfloat16 where fast) or a comma list"
-    )
+    ap.add_argument("--issue13", action="store_true", help="the configuration of issue 13")
+    ap.add_argument("--threads", type=int, default=1, help="torch CPU threads (OMP)")
+    ap.add_argument("--dtypes", default="float32,bfloat16", help="comma list of float32, bfloat16")
+    ap.add_argument("--paths", default="reference,fast,fused", help="inference paths to time")
+    ap.add_argument("--compile", action="store_true", help="also time the compiled path")
     ap.add_argument("--context", type=int, default=2, help="context frames")
-    ap.add_argument("--horizon", type=int, default=16, help="steps of the batch-1 rollout")
+    ap.add_argument("--horizon", type=int, default=8, help="steps of the batch-1 rollout")
     ap.add_argument("--candidates", type=int, default=200, help="MPC candidates per context")
     ap.add_argument("--mpc-horizon", type=int, default=8, help="steps of the MPC rollout")
-    ap.add_argument("--decode-candidates", action="store_true", help="decode the MPC rollouts")
     ap.add_argument("--repeats", type=int, default=3, help="timed runs (the median is reported)")
-    ap.add_argument("--warmup", type=int, default=1, help="untimed short runs first")
+    ap.add_argument("--no-malloc-tune", action="store_true", help="leave glibc malloc as it is")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument(
-        "--quick",
-        action="store_true",
-        help="tiny sizes (2 steps, 8 candidates, 1 repeat): checks that it runs",
-    )
-    ap.add_argument(
-        "--out",
-        default=None,
-        help="JSON path (default: results/rollout_speed.json; "
-        "results/rollout_speed_quick.json with --quick)",
-    )
+    ap.add_argument("--quick", action="store_true", help="2 steps, 8 candidates, 1 repeat")
+    ap.add_argument("--out", default=None, help="JSON path (default results/rollout_speed.json)")
     args = ap.parse_args(argv)
     if args.quick:
         args.horizon, args.candidates, args.mpc_horizon, args.repeats = 2, 8, 2, 1
-    if args.context < 1 or args.horizon < 1 or args.mpc_horizon < 1 or args.candidates < 1:
-        ap.error("--context, --horizon, --mpc-horizon and --candidates must be >= 1")
-    out_path = Path(args.out or RESULTS / f"rollout_speed{'_quick' if args.quick else ''}.json")
+    if min(args.context, args.horizon, args.mpc_horizon, args.candidates, args.repeats) < 1:
+        ap.error("--context, --horizon, --mpc-horizon, --candidates and --repeats must be >= 1")
+    dtypes = [d.strip() for d in args.dtypes.split(",") if d.strip()]
+    if not dtypes or any(d not in ("float32", "bfloat16") for d in dtypes):
+        ap.error(f"--dtypes: {args.dtypes!r} (a comma list of float32, bfloat16)")
+    paths = [p.strip() for p in args.paths.split(",") if p.strip()]
+    if args.compile:
+        paths.append("compiled")
+    if not paths or any(p not in PATHS for p in paths):
+        ap.error(f"--paths: {args.paths!r} (a comma list of {', '.join(PATHS)})")
+    name = "rollout_speed" + ("_issue13" if args.issue13 else "") + ("_quick" if args.quick else "")
+    out_path = Path(args.out or RESULTS / f"{name}.json")
 
     torch.set_num_threads(args.threads)
-    if args.device == "auto":
-        device = torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    malloc = False if args.no_malloc_tune else tune_malloc()
+    if args.issue13:
+        cfg = issue_config()
     else:
-        device = torch.device(args.device)
-    fast_bf16 = fast_bf16_available(device)
-    if args.dtypes == "auto":
-        dtypes = ["float32"] + (["bfloat16"] if fast_bf16 else [])
-    else:
-        dtypes = [d.strip() for d in args.dtypes.split(",") if d.strip()]
-        bad = [d for d in dtypes if d not in ("float32", "bfloat16")]
-        if bad:
-            ap.error(f"--dtypes: unknown {bad} (float32 | bfloat16)")
-
-    cfg = load_config(WorldModelConfig, preset=args.preset, section="model")
+        cfg = load_config(WorldModelConfig, preset=args.preset, section="model")
     torch.manual_seed(args.seed)
-    model = WorldModel(cfg).to(device).eval()
-    tokenizer = Tokenizer(TokenizerConfig(latent_channels=cfg.latent_channels)).to(device).eval()
+    model = WorldModel(cfg).eval()
+    tokenizer = Tokenizer(TokenizerConfig(latent_channels=cfg.latent_channels)).eval()
     if tuple(tokenizer.scales) != tuple(cfg.scales):
         raise SystemExit(f"tokenizer scales {tokenizer.scales} != model scales {cfg.scales}")
+    flops = model_flops(model, tokenizer, args.context)
+    peaks = {d: [matmul_peak(getattr(torch, d))] for d in ("float32", "bfloat16")}
+    print(f"{'issue 13 config' if args.issue13 else args.preset}, {args.threads} thread(s), "
+          f"malloc tuned {malloc}, {flops['per_generated_frame'] / 1e9:.2f} GFLOP per generated "
+          f"frame, load {load_average()}", flush=True)  # fmt: skip
 
-    settings = [
-        ("video", 1, args.horizon, True),
-        ("mpc", args.candidates, args.mpc_horizon, args.decode_candidates),
-    ]
+    g = torch.Generator().manual_seed(args.seed)
+    size = tokenizer.cfg.image_size
+    frames = torch.randint(0, 256, (1, args.context, size, size, 3), dtype=torch.uint8, generator=g)
+    ctx_act = torch.rand(1, args.context - 1, cfg.action_dim, generator=g) * 2 - 1
+    settings = [("video", 1, args.horizon, True), ("mpc", args.candidates, args.mpc_horizon, False)]
     rows = []
-    print(f"{preset_line(args, device)}")
     for dtype in dtypes:
-        for name, batch, horizon, decode in settings:
-            times = _time_rollout(
-                model,
-                tokenizer,
-                device,
-                batch=batch,
-                context=args.context,
-                horizon=horizon,
-                dtype=dtype,
-                decode=decode,
-                repeats=args.repeats,
-                warmup=args.warmup,
-                seed=args.seed,
-            )
-            sec = statistics.median(times)
-            rows.append(
-                {
-                    "setting": name,
-                    "dtype": dtype,
-                    "batch": batch,
-                    "context": args.context,
-                    "horizon": horizon,
-                    "decode": decode,
-                    "seconds": [round(t, 4) for t in times],
-                    "median_s": round(sec, 4),
-                    "frames_per_s": round(batch * horizon / sec, 2),
-                    "ms_per_step": round(1000 * sec / horizon, 2),
-                }
-            )
-            r = rows[-1]
-            print(
-                f"{name:6s} {dtype:9s} batch {batch:4d} ctx {args.context} H {horizon:3d} "
-                f"decode {str(decode):5s} {r['median_s']:9.3f} s  {r['frames_per_s']:10.2f} "
-                f"frames/s  {r['ms_per_step']:9.2f} ms/step",
-                flush=True,
-            )
+        for setting, batch, horizon, decode in settings:
+            plan = torch.rand(batch, horizon, cfg.action_dim, generator=g) * 2 - 1
+            use = [p for p in paths if dtype == "bfloat16" or p not in ("fused", "compiled")]
+            if dtype == "float32" and "compiled" in paths:
+                use.append("compiled")
 
+            def run(p, h, plan=plan, decode=decode, dtype=dtype):
+                kw = dict(PATHS[p], fused=PATHS[p].get("fused", False) and dtype == "bfloat16")
+                return model.rollout(frames, plan[:, :h], context_actions=ctx_act,
+                                     tokenizer=tokenizer, dtype=dtype, decode=decode,
+                                     seed=args.seed, **kw)  # fmt: skip
+
+            warm = {p: round(timed(lambda p=p: run(p, 1))[0], 2) for p in use}
+            walls, cpus, loads = {p: [] for p in use}, {p: [] for p in use}, []
+            for r in range(args.repeats):
+                for p in use[r % len(use) :] + use[: r % len(use)]:
+                    w, c = timed(lambda p=p, h=horizon: run(p, h))
+                    walls[p].append(round(w, 3))
+                    cpus[p].append(round(c, 3))
+                loads.append(load_average())
+            n = batch * horizon
+            work = n * flops["per_generated_frame"] + (
+                n * flops["per_decoded_frame"] if decode else 0
+            )
+            for p in use:
+                mw, mc = median(walls[p]), median(cpus[p])
+                rows.append({
+                    "setting": setting, "dtype": dtype, "path": p, "batch": batch,
+                    "context": args.context, "horizon": horizon, "decode": decode,
+                    "wall_s": walls[p], "cpu_s": cpus[p], "warmup_s": warm[p],
+                    "frames_per_s_wall": round(n / mw, 2), "frames_per_s_cpu": round(n / mc, 2),
+                    "model_gflops_per_s_wall": round(work / mw / 1e9, 1),
+                    "model_gflops_per_s_cpu": round(work / mc / 1e9, 1),
+                    "load_average": loads,
+                })  # fmt: skip
+                rr = rows[-1]
+                fw, fc = rr["frames_per_s_wall"], rr["frames_per_s_cpu"]
+                fps = f"{fw:8.2f} frames/s wall {fc:8.2f} cpu"
+                print(f"{setting:5s} {dtype:8s} {p:9s} batch {batch:3d} H {horizon:2d} {fps}  "
+                      f"{rr['model_gflops_per_s_cpu']:7.1f} GFLOP/s cpu  (load {loads[-1]})",
+                      flush=True)  # fmt: skip
+    for d in peaks:
+        peaks[d].append(matmul_peak(getattr(torch, d)))
+    peak = {d: {k: max(p[k] for p in peaks[d]) for k in ("wall_flops", "cpu_flops")} for d in peaks}
+    for rr in rows:
+        pk = peak[rr["dtype"]]
+        rr["fraction_of_peak_wall"] = round(
+            rr["model_gflops_per_s_wall"] * 1e9 / pk["wall_flops"], 3
+        )
+        rr["fraction_of_peak_cpu"] = round(rr["model_gflops_per_s_cpu"] * 1e9 / pk["cpu_flops"], 3)
+    for d, pk in peak.items():
+        print(f"matmul peak {d}: {pk['wall_flops'] / 1e9:.0f} GFLOP/s wall, "
+              f"{pk['cpu_flops'] / 1e9:.0f} cpu")  # fmt: skip
+
+    given = argv if argv is not None else sys.argv[1:]
     result = {
         "benchmark": "rollout_speed",
-        "command": shlex.join(["python", "benchmarks/rollout_speed.py", *(argv or sys.argv[1:])]),
+        "command": shlex.join(["python", "benchmarks/rollout_speed.py", *given]),
         "quick": args.quick,
-        "torch": torch.__version__,
-        "threads": torch.get_num_threads(),
-        "device": torch.cuda.get_device_name(device) if device.type == "cuda" else "cpu",
-        "processor": platform.processor() or platform.machine(),
-        "fast_bf16": fast_bf16,
-        "preset": args.preset,
+        "machine": machine(),
+        "fast_bf16": fast_bf16_available(torch.device("cpu")),
+        "malloc_tuned": malloc,
+        "config": "issue13" if args.issue13 else args.preset,
         "model_parameters": sum(p.numel() for p in model.parameters()),
         "ode_steps": list(cfg.ode_steps),
         "ode_solver": cfg.ode_solver,
+        "model_flops": flops,
+        "matmul_peak_flops": peak,
         "repeats": args.repeats,
         "results": rows,
     }

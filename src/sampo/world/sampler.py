@@ -131,10 +131,16 @@ class _VelocityNet(nn.Module):
         b, n, d = a.shape
         if n == 1:
             return blk.out(blk.v(a))
-        qkv = blk.qkv(a).view(b, n, 3, blk.heads, d // blk.heads).permute(2, 0, 3, 1, 4)
-        qk = qkv[:2] if rot is None else _rotate(qkv[:2], *rot)
-        q, k, v = qk[0], qk[1], qkv[2]
-        if self.fused and (n >= 32 or b == 1):  # where the fused kernel is faster on CPU
+        qkv = blk.qkv(a).view(b, n, 3, blk.heads, d // blk.heads)
+        qk = qkv[:, :, :2]  # rotated in the token layout (contiguous rows), then split by head
+        if rot is not None:
+            c, s, perm, pairs = rot
+            qk = _rotate(qk, c[:, None, None], s[:, None, None], perm, pairs)
+        q, k = qk.permute(2, 0, 3, 1, 4)
+        v = qkv[:, :, 2].transpose(1, 2)
+        # eager: the fused kernel where it is the faster one on CPU; compiled: the two matmuls
+        # with softmax and casts fused between them by inductor are faster still
+        if self.fused and (n >= 32 or b == 1) and not torch.compiler.is_compiling():
             y = F.scaled_dot_product_attention(q, k, v)
         else:
             scores = torch.matmul(q, k.transpose(-1, -2)).float() * (q.shape[-1] ** -0.5)

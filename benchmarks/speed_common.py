@@ -1,0 +1,135 @@
+"""Shared parts of the rollout speed benchmarks: the configuration of issue 13, timing with wall
+and CPU clocks, the measured matmul peak, model FLOPs and the machine's load.
+
+The machine these benchmarks were written on is shared (2 cores, several processes), so every
+figure is a median over interleaved repeats, reported with the load average at the time and with
+the CPU time of the process beside the wall time (on one thread, CPU time is what the run would
+take on an idle core, give or take cache and memory contention).
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import statistics
+import time
+from collections.abc import Callable
+
+import torch
+from torch.utils.flop_counter import FlopCounterMode
+
+from sampo.world import WorldModelConfig
+
+# The configuration of issue 13: 64x64 frames, a 16-channel 8x8 latent, scales 1-2-4-8, width
+# 256, planner 4 and renderer 6 layers, 4 heads, MLP ratio 4, 10 Euler steps per scale.
+ISSUE_CONFIG = dict(
+    latent_channels=16,
+    scales=[1, 2, 4, 8],
+    planner_dim=256,
+    planner_depth=4,
+    planner_heads=4,
+    renderer_dim=256,
+    renderer_depth=6,
+    renderer_heads=4,
+    mlp_ratio=4.0,
+    ode_steps=[10, 10, 10, 10],
+    ode_solver="euler",
+)
+
+
+def issue_config(**overrides) -> WorldModelConfig:
+    return WorldModelConfig(**{**ISSUE_CONFIG, **overrides})
+
+
+def load_average() -> list[float]:
+    try:
+        return [round(x, 2) for x in os.getloadavg()]
+    except OSError:
+        return []
+
+
+def machine() -> dict:
+    name = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    name = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    return {
+        "cpu": name,
+        "logical_cpus": os.cpu_count(),
+        "platform": platform.platform(),
+        "python": platform.python_version(),
+        "torch": torch.__version__,
+        "threads": torch.get_num_threads(),
+    }
+
+
+def timed(fn: Callable[[], object]) -> tuple[float, float]:
+    """(wall seconds, process CPU seconds) of one call."""
+    w, c = time.perf_counter(), time.process_time()
+    fn()
+    return time.perf_counter() - w, time.process_time() - c
+
+
+def median(xs: list[float]) -> float:
+    return statistics.median(xs) if xs else float("nan")
+
+
+def matmul_peak(dtype: torch.dtype, repeats: int = 5) -> dict:
+    """Best FLOP/s of large matmuls in ``dtype`` over ``repeats`` tries, by wall and CPU clock:
+    ``torch.matmul`` of a square 2048 and an 8192 x 1024 x 1024 product, and the same products
+    through the prepacked linear kernel that the fast path uses (which is the faster one for
+    bf16 on AMX). The model's FLOP/s are compared with this peak."""
+    from sampo.world.packed import PackedLinear
+
+    best_w = best_c = 0.0
+    for m, k, n in ((2048, 2048, 2048), (8192, 1024, 1024)):
+        a = torch.randn(m, k).to(dtype)
+        b = torch.randn(k, n).to(dtype)
+        out = torch.empty(m, n, dtype=dtype)
+        lin = torch.nn.Linear(k, n, bias=False)
+        packed = PackedLinear(lin, dtype, batch_hint=m)
+        flops = 2.0 * m * k * n
+        reps = 4 if dtype == torch.bfloat16 else 1
+        calls = (
+            lambda a=a, b=b, out=out, r=reps: [torch.matmul(a, b, out=out) for _ in range(r)],
+            lambda a=a, p=packed, r=reps: [p(a) for _ in range(r)],
+        )
+        with torch.no_grad():
+            for fn in calls:
+                fn()
+                for _ in range(repeats):
+                    w, c = timed(fn)
+                    best_w = max(best_w, reps * flops / w)
+                    best_c = max(best_c, reps * flops / max(c, 1e-9))
+    return {"wall_flops": best_w, "cpu_flops": best_c}
+
+
+def count_flops(fn: Callable[[], object]) -> int:
+    """Matmul and convolution FLOPs of one call (torch's FLOP counter)."""
+    counter = FlopCounterMode(display=False)
+    with counter:
+        fn()
+    return int(counter.get_total_flops())
+
+
+def tune_malloc() -> bool:
+    """Keep freed memory mapped (glibc ``mallopt``): without it, every large temporary of an
+    eager forward pass is a fresh ``mmap`` whose pages fault in again, which on a virtual
+    machine costs more than the arithmetic. What ``MALLOC_MMAP_THRESHOLD_`` /
+    ``MALLOC_TRIM_THRESHOLD_`` do from the environment. False where glibc is not there."""
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL("libc.so.6")
+        m_trim_threshold, m_top_pad, m_mmap_threshold = -1, -2, -3
+        ok = libc.mallopt(m_mmap_threshold, 32 * 1024 * 1024) == 1
+        ok &= libc.mallopt(m_trim_threshold, 2**31 - 1) == 1
+        ok &= libc.mallopt(m_top_pad, 64 * 1024 * 1024) == 1
+        return bool(ok)
+    except (OSError, AttributeError):
+        return False
