@@ -110,6 +110,20 @@ def test_sampler_cache_follows_weight_updates():
     assert all(torch.equal(x, y) for x, y in zip(ref.latents, fast.latents))
 
 
+def test_model_stays_picklable_and_collectable_after_fast_rollouts():
+    import gc
+    import io
+    import weakref
+
+    model = _model()
+    _rollouts(model, "bfloat16")
+    torch.save(model, io.BytesIO())  # nothing packed is attached to the model
+    ref = weakref.ref(model)
+    del model
+    gc.collect()
+    assert ref() is None  # the sampler cache does not keep the model alive
+
+
 def test_crossattn_baseline_falls_back_to_the_reference_path():
     model = _model(action_mode="crossattn")
     assert not supports(model)

@@ -27,11 +27,13 @@ The crossattn baseline falls back to the reference path (:func:`supports`).
 from __future__ import annotations
 
 import warnings
+import weakref
 
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from sampo.world.layers import attention
 from sampo.world.packed import PackedLinear
 from sampo.world.world_model import NextFrame
 
@@ -125,9 +127,10 @@ class _VelocityNet(nn.Module):
         return as_map(v), as_map(drift), as_map(control)
 
     def _attention(self, blk: _Block, a: torch.Tensor, rot) -> torch.Tensor:
-        """``SelfAttention`` without cache or segments: rotary q and k in one call, then the
-        two-matmul attention of :func:`sampo.world.layers.attention`. A single token attends to
-        itself with weight exactly 1, so there the output is its value (the same bits)."""
+        """``SelfAttention`` without cache or segments: rotary q and k in one call, then
+        :func:`sampo.world.layers.attention` (with ``fused``: SDPA where that is faster). A
+        single token attends to itself with weight exactly 1: its output is its value (same
+        bits)."""
         b, n, d = a.shape
         if n == 1:
             return blk.out(blk.v(a))
@@ -143,25 +146,30 @@ class _VelocityNet(nn.Module):
         if self.fused and (n >= 32 or b == 1) and not torch.compiler.is_compiling():
             y = F.scaled_dot_product_attention(q, k, v)
         else:
-            scores = torch.matmul(q, k.transpose(-1, -2)).float() * (q.shape[-1] ** -0.5)
-            y = torch.matmul(scores.softmax(-1).to(v.dtype), v)
+            y = attention(
+                q, k, v
+            )  # the reference's: two matmuls on CPU, the fused kernel elsewhere
         return blk.out(y.transpose(1, 2).reshape(b, n, d))
 
 
 class FastSampler:
     """Held weights of ``model.renderer`` in ``dtype`` and the restructured ODE of one frame.
-    Build it with :func:`sampler_for` (cached on the model, rebuilt when its weights change).
+    Build it with :func:`sampler_for` (cached per model, rebuilt when its weights change).
     ``compile=True`` runs the velocity network through ``torch.compile`` (inductor, with weight
     freezing), one graph per token count and batch; where compiling fails it warns once and
     runs eagerly."""
 
     def __init__(self, model, dtype: torch.dtype, fused: bool = False, compile: bool = False):
         r = model.renderer
-        self.model, self.renderer, self.dtype = model, r, dtype
+        self._model, self.renderer, self.dtype = weakref.ref(model), r, dtype
         self.net = _VelocityNet(r, dtype, fused and dtype == torch.bfloat16).eval()
         self.compile, self._compiled = compile, None
         self._rot: dict = {}
         self.key = _key(model)
+
+    @property
+    def model(self):
+        return self._model()
 
     # ------------------------------------------------------------------ time table
     def time_table(self, plan, taus: torch.Tensor) -> list[dict]:
@@ -306,12 +314,16 @@ def _acc(total, part, w):
     return part * w if total is None else total + part * w
 
 
+_SAMPLERS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
 def sampler_for(
     model, dtype: torch.dtype, fused: bool = False, compile: bool = False
 ) -> FastSampler:
-    """The model's :class:`FastSampler` for ``dtype``, cached on the model and rebuilt when a
-    renderer parameter changed since it was built."""
-    cache = model.__dict__.setdefault("_fast_samplers", {})
+    """The model's :class:`FastSampler` for ``dtype``, cached per model (weakly: nothing is
+    attached to the model, which stays picklable) and rebuilt when a renderer parameter changed
+    since it was built."""
+    cache = _SAMPLERS.setdefault(model, {})
     key = (dtype, fused, compile)
     sampler = cache.get(key)
     if sampler is None or sampler.key != _key(model):
