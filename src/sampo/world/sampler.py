@@ -11,8 +11,10 @@ float32), and differs only in where the work is done:
 - everything that depends on the flow time only (the time embedding, the adaLN modulation of every
   block and of the head) is computed for all the ODE steps of a scale in one batched call
   before the loop (a "time table"), not once per velocity evaluation;
-- the rotary rotation of queries and keys is one call, and the block control energies (a
-  training diagnostic) are not computed.
+- the rotary rotation of queries and keys is one call; a one-token scale computes only the
+  values of its attention (a token attends to itself with weight exactly 1); the block control
+  energies (a training diagnostic) are not computed. The network on held weights is
+  :class:`~sampo.world.velocity_net.VelocityNet`.
 
 With bfloat16 the result is bit-identical to the reference path (the oneDNN kernels give the
 same bits for any number of rows); with float32, MKL picks other kernels for a handful of rows
@@ -30,11 +32,9 @@ import warnings
 import weakref
 
 import torch
-import torch.nn as nn
 import torch.nn.functional as F
 
-from sampo.world.layers import attention
-from sampo.world.packed import PackedLinear
+from sampo.world.velocity_net import VelocityNet
 from sampo.world.world_model import NextFrame
 
 
@@ -48,110 +48,6 @@ def _key(model) -> tuple:
     return tuple((p.data_ptr(), p._version) for p in model.renderer.parameters())
 
 
-class _Acvf(nn.Module):
-    def __init__(self, acvf, dtype: torch.dtype) -> None:
-        super().__init__()
-        self.eps = acvf.norm.eps
-        self.register_buffer("rms_weight", acvf.norm.weight.detach().float().clone())
-        self.w_o, self.mask_u = PackedLinear(acvf.w_o, dtype), PackedLinear(acvf.mask_u, dtype)
-        self.mask_out = PackedLinear(acvf.mask_out, dtype)
-
-    def forward(self, h: torch.Tensor, prep: dict, cd: torch.dtype) -> torch.Tensor:
-        """``eta_s m ⊙ (g ⊙ Phi_s(u, ā))`` of eq. (13)-(15), as ``ACVF.forward``."""
-        xf = _cast(h, torch.float32)
-        u = xf * torch.rsqrt(xf.pow(2).mean(-1, keepdim=True) + self.eps)
-        u = _cast(u * self.rms_weight, h.dtype)
-        phi = self.w_o(_cast(u * _cast(prep["b"], u.dtype), cd))
-        m = torch.sigmoid(self.mask_out(F.silu(self.mask_u(_cast(u, cd)) + prep["mask_h"])))
-        return _cast(prep["eta"], phi.dtype) * m * (prep["g_tok"] * phi)
-
-
-class _Block(nn.Module):
-    def __init__(self, blk, dtype: torch.dtype) -> None:
-        super().__init__()
-        self.ada = PackedLinear(blk.ada, dtype)
-        self.qkv, self.out = PackedLinear(blk.attn.qkv, dtype), PackedLinear(blk.attn.out, dtype)
-        d = blk.attn.out.in_features
-        self.v = PackedLinear(blk.attn.qkv, dtype, rows=slice(2 * d, 3 * d))  # one-token scales
-        self.fc1, self.fc2 = PackedLinear(blk.mlp.fc1, dtype), PackedLinear(blk.mlp.fc2, dtype)
-        self.eps1, self.eps2 = blk.norm1.eps, blk.norm2.eps
-        self.heads = blk.attn.heads
-        self.acvf = None if blk.acvf is None else _Acvf(blk.acvf, dtype)
-
-
-class _VelocityNet(nn.Module):
-    """The renderer's velocity network with held weights; its ``forward`` is what
-    ``torch.compile`` compiles."""
-
-    def __init__(self, r, dtype: torch.dtype, fused: bool) -> None:
-        super().__init__()
-        self.dtype, self.fused, self.rope = dtype, fused, r.rope
-        self.x_proj = PackedLinear(r.x_proj, dtype)
-        self.blocks = nn.ModuleList(_Block(b, dtype) for b in r.blocks)
-        self.ada_out, self.drift_head = (
-            PackedLinear(r.ada_out, dtype),
-            PackedLinear(r.drift_head, dtype),
-        )
-        self.head_acvf = None if r.head_acvf is None else _Acvf(r.head_acvf, dtype)
-        self.eps_out = r.norm_out.eps
-
-    def forward(self, x_tau, context, rot, table, preps, head_prep):
-        """``(v, v_drift, Delta v_ctrl)`` of one scale, each ``(B, C, H, W)`` float32, as
-        :meth:`FlowRenderer.velocity` (``None`` for the parts a mode lacks)."""
-        cd = self.dtype
-        b, c, hh, ww = x_tau.shape
-        h = self.x_proj(_cast(x_tau.flatten(2).transpose(1, 2).contiguous(), cd)) + context
-        for i, blk in enumerate(self.blocks):
-            sh1, sc1, g1, sh2, sc2, g2 = table["blocks"][i]
-            a = F.layer_norm(h, h.shape[-1:], eps=blk.eps1) * sc1 + sh1
-            h = h + g1 * self._attention(blk, _cast(a, cd), rot)
-            a = _cast(F.layer_norm(h, h.shape[-1:], eps=blk.eps2) * sc2 + sh2, cd)
-            if self.fused:
-                hid = blk.fc1(a, fused_gelu=True)
-            else:
-                hid = F.gelu(blk.fc1(a), approximate="tanh")
-            h = h + g2 * blk.fc2(hid)
-            if blk.acvf is not None:
-                h = h + blk.acvf(h, preps[i], cd)
-        shift, scale = table["head"]
-        a = F.layer_norm(h, h.shape[-1:], eps=self.eps_out) * scale + shift
-        drift = self.drift_head(_cast(a, cd))
-        control = None if self.head_acvf is None else self.head_acvf(h, head_prep, cd)
-        v = drift if control is None else drift + control
-
-        def as_map(t):
-            return t.transpose(1, 2).reshape(b, c, hh, ww).float()
-
-        if control is None:
-            return as_map(v), None, None
-        return as_map(v), as_map(drift), as_map(control)
-
-    def _attention(self, blk: _Block, a: torch.Tensor, rot) -> torch.Tensor:
-        """``SelfAttention`` without cache or segments: rotary q and k in one call, then
-        :func:`sampo.world.layers.attention` (with ``fused``: SDPA where that is faster). A
-        single token attends to itself with weight exactly 1: its output is its value (same
-        bits)."""
-        b, n, d = a.shape
-        if n == 1:
-            return blk.out(blk.v(a))
-        qkv = blk.qkv(a).view(b, n, 3, blk.heads, d // blk.heads)
-        qk = qkv[:, :, :2]  # rotated in the token layout (contiguous rows), then split by head
-        if rot is not None:
-            c, s, perm, pairs = rot
-            qk = _rotate(qk, c[:, None, None], s[:, None, None], perm, pairs)
-        q, k = qk.permute(2, 0, 3, 1, 4)
-        v = qkv[:, :, 2].transpose(1, 2)
-        # eager: the fused kernel where it is the faster one on CPU; compiled: the two matmuls
-        # with softmax and casts fused between them by inductor are faster still
-        if self.fused and (n >= 32 or b == 1) and not torch.compiler.is_compiling():
-            y = F.scaled_dot_product_attention(q, k, v)
-        else:
-            y = attention(
-                q, k, v
-            )  # the reference's: two matmuls on CPU, the fused kernel elsewhere
-        return blk.out(y.transpose(1, 2).reshape(b, n, d))
-
-
 class FastSampler:
     """Held weights of ``model.renderer`` in ``dtype`` and the restructured ODE of one frame.
     Build it with :func:`sampler_for` (cached per model, rebuilt when its weights change).
@@ -162,7 +58,7 @@ class FastSampler:
     def __init__(self, model, dtype: torch.dtype, fused: bool = False, compile: bool = False):
         r = model.renderer
         self._model, self.renderer, self.dtype = weakref.ref(model), r, dtype
-        self.net = _VelocityNet(r, dtype, fused and dtype == torch.bfloat16).eval()
+        self.net = VelocityNet(r, dtype, fused and dtype == torch.bfloat16).eval()
         self.compile, self._compiled = compile, None
         self._rot: dict = {}
         self.key = _key(model)
@@ -295,17 +191,6 @@ class FastSampler:
                 d_acc = _acc(_acc(d_acc, d1, 0.5 * dt), d2, 0.5 * dt)
                 c_acc = _acc(_acc(c_acc, c1, 0.5 * dt), c2, 0.5 * dt)
         return x, d_acc, c_acc
-
-
-def _cast(x: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
-    return x if x.dtype == dtype else x.to(dtype)
-
-
-def _rotate(x: torch.Tensor, c: torch.Tensor, s: torch.Tensor, perm, pairs: int):
-    """``PyramidRope.apply`` as ``x * C + swap(x) * S`` in float32, back in x's dtype."""
-    xf = _cast(x, torch.float32)
-    swapped = xf.roll(pairs, -1) if perm is None else xf[..., perm]
-    return _cast(xf * c + swapped * s, x.dtype)
 
 
 def _acc(total, part, w):
