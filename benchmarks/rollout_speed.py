@@ -41,6 +41,7 @@ from speed_common import (  # noqa: E402
     machine,
     matmul_peak,
     median,
+    resumable_rows,
     timed,
     tune_malloc,
 )
@@ -92,6 +93,7 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--repeats", type=int, default=3, help="timed runs (the median is reported)")
     ap.add_argument("--no-malloc-tune", action="store_true", help="leave glibc malloc as it is")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--fresh", action="store_true", help="do not resume an interrupted run")
     ap.add_argument("--quick", action="store_true", help="2 steps, 8 candidates, 1 repeat")
     ap.add_argument("--out", default=None, help="JSON path (default results/rollout_speed.json)")
     args = ap.parse_args(argv)
@@ -110,6 +112,9 @@ def main(argv: list[str] | None = None) -> dict:
     name = "rollout_speed" + ("_issue13" if args.issue13 else "") + ("_quick" if args.quick else "")
     out_path = Path(args.out or RESULTS / f"{name}.json")
 
+    given = argv if argv is not None else sys.argv[1:]
+    command = shlex.join(["python", "benchmarks/rollout_speed.py", *given])
+    done = [] if args.fresh else resumable_rows(out_path, command)
     torch.set_num_threads(args.threads)
     malloc = False if args.no_malloc_tune else tune_malloc()
     if args.issue13:
@@ -132,10 +137,36 @@ def main(argv: list[str] | None = None) -> dict:
     frames = torch.randint(0, 256, (1, args.context, size, size, 3), dtype=torch.uint8, generator=g)
     ctx_act = torch.rand(1, args.context - 1, cfg.action_dim, generator=g) * 2 - 1
     settings = [("video", 1, args.horizon, True), ("mpc", args.candidates, args.mpc_horizon, False)]
-    rows = []
+    rows = list(done)
+
+    def save(complete: bool, peak=None) -> dict:
+        result = {
+            "benchmark": "rollout_speed",
+            "command": command,
+            "complete": complete,
+            "quick": args.quick,
+            "machine": machine(),
+            "fast_bf16": fast_bf16_available(torch.device("cpu")),
+            "malloc_tuned": malloc,
+            "config": "issue13" if args.issue13 else args.preset,
+            "model_parameters": sum(p.numel() for p in model.parameters()),
+            "ode_steps": list(cfg.ode_steps),
+            "ode_solver": cfg.ode_solver,
+            "model_flops": flops,
+            "matmul_peak_flops": peak,
+            "repeats": args.repeats,
+            "results": rows,
+        }
+        atomic_write_json(out_path, result)
+        return result
+
+    if done:
+        print(f"resuming {out_path}: {len(done)} row(s) done", flush=True)
     for dtype in dtypes:
         for setting, batch, horizon, decode in settings:
             plan = torch.rand(batch, horizon, cfg.action_dim, generator=g) * 2 - 1
+            if any(r["dtype"] == dtype and r["setting"] == setting for r in done):
+                continue
             use = [p for p in paths if dtype == "bfloat16" or p not in ("fused", "compiled")]
             if dtype == "float32" and "compiled" in paths:
                 use.append("compiled")
@@ -175,6 +206,7 @@ def main(argv: list[str] | None = None) -> dict:
                 print(f"{setting:5s} {dtype:8s} {p:9s} batch {batch:3d} H {horizon:2d} {fps}  "
                       f"{rr['model_gflops_per_s_cpu']:7.1f} GFLOP/s cpu  (load {loads[-1]})",
                       flush=True)  # fmt: skip
+            save(False)
     for d in peaks:
         peaks[d].append(matmul_peak(getattr(torch, d)))
     peak = {d: {k: max(p[k] for p in peaks[d]) for k in ("wall_flops", "cpu_flops")} for d in peaks}
@@ -188,24 +220,7 @@ def main(argv: list[str] | None = None) -> dict:
         print(f"matmul peak {d}: {pk['wall_flops'] / 1e9:.0f} GFLOP/s wall, "
               f"{pk['cpu_flops'] / 1e9:.0f} cpu")  # fmt: skip
 
-    given = argv if argv is not None else sys.argv[1:]
-    result = {
-        "benchmark": "rollout_speed",
-        "command": shlex.join(["python", "benchmarks/rollout_speed.py", *given]),
-        "quick": args.quick,
-        "machine": machine(),
-        "fast_bf16": fast_bf16_available(torch.device("cpu")),
-        "malloc_tuned": malloc,
-        "config": "issue13" if args.issue13 else args.preset,
-        "model_parameters": sum(p.numel() for p in model.parameters()),
-        "ode_steps": list(cfg.ode_steps),
-        "ode_solver": cfg.ode_solver,
-        "model_flops": flops,
-        "matmul_peak_flops": peak,
-        "repeats": args.repeats,
-        "results": rows,
-    }
-    atomic_write_json(out_path, result)
+    result = save(True, peak)
     print(f"wrote {out_path}")
     return result
 

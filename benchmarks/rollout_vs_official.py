@@ -39,6 +39,7 @@ from speed_common import (  # noqa: E402
     load_average,
     machine,
     median,
+    resumable_rows,
     timed,
     tune_malloc,
 )
@@ -122,6 +123,7 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--repeats", type=int, default=3, help="interleaved timed runs per variant")
     ap.add_argument("--compile", action="store_true", help="also time the torch.compile variant")
     ap.add_argument("--no-malloc-tune", action="store_true", help="leave glibc malloc as it is")
+    ap.add_argument("--fresh", action="store_true", help="do not resume an interrupted run")
     ap.add_argument("--quick", action="store_true", help="batch 1 and 2, 1 frame, 1 repeat")
     ap.add_argument(
         "--out", default=None, help="JSON path (default results/rollout_vs_official.json)"
@@ -141,13 +143,38 @@ def main(argv: list[str] | None = None) -> dict:
         args.out or RESULTS / f"rollout_vs_official{'_quick' if args.quick else ''}.json"
     )
 
+    given = argv if argv is not None else sys.argv[1:]
+    command = shlex.join(["python", "benchmarks/rollout_vs_official.py", *given])
+    done = [] if args.fresh else resumable_rows(out_path, command)
     official = load_official(args.official) if args.official else None
     torch.manual_seed(0)
     sampo = WorldModel(issue_config()).eval()
     tokenizer = Tokenizer(TokenizerConfig(latent_channels=16)).eval()
-    rows = []
+    rows = list(done)
+
+    def save(complete: bool) -> dict:
+        result = {
+            "benchmark": "rollout_vs_official",
+            "command": command,
+            "complete": complete,
+            "machine": machine(),
+            "official": str(args.official) if args.official else None,
+            "config": "issue 13 (64x64 frames, 16-channel 8x8 latent, scales 1-2-4-8, width 256, "
+            "planner 4 / renderer 6 layers, 4 heads, MLP ratio 4, 10 Euler steps, 2 context, "
+            "decoded)",
+            "malloc_tuned": malloc,
+            "repeats": args.repeats,
+            "results": rows,
+        }
+        atomic_write_json(out_path, result)
+        return result
+
+    if done:
+        print(f"resuming {out_path}: {len(done)} setting(s) done", flush=True)
     print(f"threads {args.threads}, malloc tuned {malloc}, load {load_average()}", flush=True)
     for dt, batch in settings:
+        if any(r["dtype"] == dt and r["batch"] == batch for r in done):
+            continue
         fns = runners(batch, DTYPES[dt], args.horizon, official, sampo, tokenizer, args.compile)
         warm = {}
         for name, fn in fns.items():  # allocation, kernel choice, compilation
@@ -187,20 +214,9 @@ def main(argv: list[str] | None = None) -> dict:
             )
             fps = f"{v['frames_per_s_wall']:8.2f} frames/s wall {v['frames_per_s_cpu']:8.2f} cpu"
             print(f"{dt} batch {batch:3d} {name:10s} {fps}{ratio}  (load {loads[-1]})", flush=True)
+        save(False)
 
-    given = argv if argv is not None else sys.argv[1:]
-    result = {
-        "benchmark": "rollout_vs_official",
-        "command": shlex.join(["python", "benchmarks/rollout_vs_official.py", *given]),
-        "machine": machine(),
-        "official": str(args.official) if args.official else None,
-        "config": "issue 13 (64x64 frames, 16-channel 8x8 latent, scales 1-2-4-8, width 256, "
-        "planner 4 / renderer 6 layers, 4 heads, MLP ratio 4, 10 Euler steps, 2 context, decoded)",
-        "malloc_tuned": malloc,
-        "repeats": args.repeats,
-        "results": rows,
-    }
-    atomic_write_json(out_path, result)
+    result = save(True)
     print(f"wrote {out_path}")
     return result
 

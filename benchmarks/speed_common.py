@@ -133,3 +133,21 @@ def tune_malloc() -> bool:
         return bool(ok)
     except (OSError, AttributeError):
         return False
+
+
+def resumable_rows(path, command: str) -> list[dict]:
+    """The finished rows of an interrupted run of the same command at ``path`` (its JSON is
+    written after every setting with ``complete: false``), else none."""
+    import json
+    from pathlib import Path
+
+    p = Path(path)
+    if not p.exists():
+        return []
+    try:
+        old = json.loads(p.read_text())
+    except (OSError, ValueError):
+        return []
+    if old.get("complete", True) or old.get("command") != command:
+        return []
+    return list(old.get("results", []))
