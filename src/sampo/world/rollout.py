@@ -6,7 +6,8 @@ pyramid coarse to fine with the ODE solver, append it to the history (one new pl
 step), and at the end decode. A context of batch 1 with N action sequences is encoded and
 planned once and shared by all N candidates (model-predictive control). Inference runs under
 bfloat16 autocast where the processor has fast bf16 matmul (``inference_dtype=auto``); the ODE
-state stays in float32.
+state stays in float32. Each frame is sampled on the fast path of :mod:`sampo.world.sampler`
+(the same numbers as :meth:`WorldModel.sample_next`, in less time; docs/rollout_speed.md).
 """
 
 from __future__ import annotations
@@ -113,9 +114,9 @@ def rollout(
     the reference :meth:`WorldModel.sample_next`. On the fast path, ``compile`` runs the
     renderer's velocity network through ``torch.compile`` (one compilation per scale and batch
     size, so it pays off over many rollouts) and ``fused`` (bf16) fuses the MLP's GELU into its
-    matmul and uses the fused attention kernel; both agree with the reference to bf16 rounding,
-    not bit for bit. The tokenizer needs ``encode(uint8 (N, H, W, 3)) -> f0`` and
-    ``decode(f0 (N, C, h, w)) -> (N, 3, H, W)``.
+    matmul, uses the fused attention kernel and decodes in the inference dtype; both agree with
+    the reference to bf16 rounding, not bit for bit. The tokenizer needs
+    ``encode(uint8 (N, H, W, 3)) -> f0`` and ``decode(f0 (N, C, h, w)) -> (N, 3, H, W)``.
     """
     cfg = model.cfg
     was_training = model.training
@@ -199,7 +200,10 @@ def rollout(
         out.control = [torch.stack([c[s] for c in controls], 1) for s in range(cfg.num_scales)]
     if decode and tokenizer is not None:
         f0 = latents[-1].flatten(0, 1)
-        frames = torch.as_tensor(tokenizer.decode(f0)).float()
+        # the reference decodes in float32; fused (bf16 fast-math) decodes in the inference dtype
+        cast = inference_autocast(dtype, dev) if fast and fused else contextlib.nullcontext()
+        with torch.no_grad(), cast:
+            frames = torch.as_tensor(tokenizer.decode(f0)).float()
         out.frames = frames.reshape(n, horizon, *frames.shape[1:])
     used = [torch.stack([u[s] for u in used_states], 1) for s in range(cfg.num_scales)]
     _heads(model, out, used, actions)
