@@ -6,7 +6,8 @@ pyramid coarse to fine with the ODE solver, append it to the history (one new pl
 step), and at the end decode. A context of batch 1 with N action sequences is encoded and
 planned once and shared by all N candidates (model-predictive control). Inference runs under
 bfloat16 autocast where the processor has fast bf16 matmul (``inference_dtype=auto``); the ODE
-state stays in float32.
+state stays in float32. Each frame is sampled on the fast path of :mod:`sampo.world.sampler`
+(the same numbers as :meth:`WorldModel.sample_next`, in less time; docs/rollout_speed.md).
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ import torch
 from tqdm import tqdm
 
 from sampo.tokenizer.pyramid import build_pyramid
+from sampo.world.sampler import sampler_for, supports
 
 
 @dataclass
@@ -42,11 +44,18 @@ def fast_bf16_available(device: torch.device) -> bool:
     return False
 
 
-def inference_autocast(dtype: str, device: torch.device):
-    """The autocast context for ``dtype`` (auto | float32 | bfloat16) on ``device``."""
+def resolve_dtype(dtype: str, device: torch.device) -> torch.dtype:
+    """``auto | float32 | bfloat16`` -> the torch dtype of the matmuls on ``device``."""
     if dtype == "auto":
         dtype = "bfloat16" if fast_bf16_available(device) else "float32"
-    if dtype == "float32":
+    if dtype not in ("float32", "bfloat16"):
+        raise ValueError(f"dtype: must be auto | float32 | bfloat16, got {dtype!r}")
+    return torch.float32 if dtype == "float32" else torch.bfloat16
+
+
+def inference_autocast(dtype: str, device: torch.device):
+    """The autocast context for ``dtype`` (auto | float32 | bfloat16) on ``device``."""
+    if resolve_dtype(dtype, device) == torch.float32:
         return contextlib.nullcontext()
     return torch.autocast(device_type=device.type, dtype=torch.bfloat16)
 
@@ -85,6 +94,9 @@ def rollout(
     decode: bool = True,
     dtype: str | None = None,
     incremental: bool = True,
+    fast: bool = True,
+    compile: bool = False,
+    fused: bool = False,
     progress: bool = False,
 ) -> RolloutOutput:
     """Algorithm 2.
@@ -96,8 +108,15 @@ def rollout(
     context frames (required when Tc > 1 and the model is action-conditioned). Action-free
     models take ``actions=None`` and ``horizon``. ``seed`` / ``generator`` make the noise
     reproducible. ``incremental=False`` recomputes the planner over the whole history at every
-    step (a check of the cache). The tokenizer needs ``encode(uint8 (N, H, W, 3)) -> f0`` and
-    ``decode(f0 (N, C, h, w)) -> (N, 3, H, W)``.
+    step (a check of the cache). ``fast`` (default) samples each frame on the restructured path of
+    :mod:`sampo.world.sampler` (held, prepacked weights; flow-time tables), which computes the
+    same numbers (bit-identical in bf16, to float32 rounding in float32); ``fast=False`` runs
+    the reference :meth:`WorldModel.sample_next`. On the fast path, ``compile`` runs the
+    renderer's velocity network through ``torch.compile`` (one compilation per scale and batch
+    size, so it pays off over many rollouts) and ``fused`` (bf16) fuses the MLP's GELU into its
+    matmul, uses the fused attention kernel and decodes in the inference dtype; both agree with
+    the reference to bf16 rounding, not bit for bit. The tokenizer needs
+    ``encode(uint8 (N, H, W, 3)) -> f0`` and ``decode(f0 (N, C, h, w)) -> (N, 3, H, W)``.
     """
     cfg = model.cfg
     was_training = model.training
@@ -124,7 +143,12 @@ def rollout(
     if generator is None and seed is not None:
         generator = torch.Generator().manual_seed(seed)
 
-    with inference_autocast(dtype or cfg.inference_dtype, dev):
+    dtype = dtype or cfg.inference_dtype
+    sample_next = model.sample_next
+    if fast and supports(model):
+        sampler = sampler_for(model, resolve_dtype(dtype, dev), fused=fused, compile=compile)
+        sample_next = sampler.sample_next
+    with inference_autocast(dtype, dev):
         # ---- encode and plan the context once (batch b)
         cache = model.init_cache()
         for i in range(tc):
@@ -155,8 +179,12 @@ def rollout(
             guide = None
             if cfg.rectification and len(full[0]) >= 2:  # Sec. III-E, off by default
                 guide = _rectification_targets(model, full, tokenizer)
-            nxt = model.sample_next(states, hwin, a, noise=noise, generator=generator,
-                                    steps=steps, solver=solver, guide=guide)  # fmt: skip
+            if guide is None:  # the fast path (or the reference, per ``fast``)
+                nxt = sample_next(states, hwin, a, noise=noise, generator=generator,
+                                  steps=steps, solver=solver)  # fmt: skip
+            else:  # rectification guides the reference sampler only
+                nxt = model.sample_next(states, hwin, a, noise=noise, generator=generator,
+                                        steps=steps, solver=solver, guide=guide)  # fmt: skip
             gen.append(nxt.latents)
             used_states.append([h.float() for h in states])
             drifts.append(nxt.drift)
@@ -179,7 +207,10 @@ def rollout(
         out.control = [torch.stack([c[s] for c in controls], 1) for s in range(cfg.num_scales)]
     if decode and tokenizer is not None:
         f0 = latents[-1].flatten(0, 1)
-        frames = torch.as_tensor(tokenizer.decode(f0)).float()
+        # the reference decodes in float32; fused (bf16 fast-math) decodes in the inference dtype
+        cast = inference_autocast(dtype, dev) if fast and fused else contextlib.nullcontext()
+        with torch.no_grad(), cast:
+            frames = torch.as_tensor(tokenizer.decode(f0)).float()
         out.frames = frames.reshape(n, horizon, *frames.shape[1:])
     used = [torch.stack([u[s] for u in used_states], 1) for s in range(cfg.num_scales)]
     _heads(model, out, used, actions)

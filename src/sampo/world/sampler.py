@@ -1,0 +1,216 @@
+"""The inference path of the scale-wise flow renderer: equation (11) integrated for one frame,
+coarse to fine (the inner loop of Algorithm 2), restructured for speed.
+
+It computes what :meth:`WorldModel.sample_next` computes, in the same order and the same dtypes
+(float32, or the bfloat16 of autocast: matmuls in bf16, the residual stream, norms and softmax in
+float32), and differs only in where the work is done:
+
+- the renderer's weights are held in the inference dtype and prepacked once
+  (:class:`~sampo.world.packed.PackedLinear`), instead of autocast casting them again for every
+  rollout and the matmul library reordering them at every call;
+- everything that depends on the flow time only (the time embedding, the adaLN modulation of every
+  block and of the head) is computed for all the ODE steps of a scale in one batched call
+  before the loop (a "time table"), not once per velocity evaluation;
+- the rotary rotation of queries and keys is one call; a one-token scale computes only the
+  values of its attention (a token attends to itself with weight exactly 1); the block control
+  energies (a training diagnostic) are not computed. The network on held weights is
+  :class:`~sampo.world.velocity_net.VelocityNet`.
+
+With bfloat16 the result is bit-identical to the reference path (the oneDNN kernels give the
+same bits for any number of rows); with float32, MKL picks other kernels for a handful of rows
+(the batched time table), so the two agree to float32 rounding (the tests state the bounds).
+``fused=True`` (bf16 only) also lets oneDNN apply the MLP's GELU on the matmul accumulator (one
+pass less, one rounding less) and uses ``scaled_dot_product_attention`` where that kernel is the
+faster one on CPU (it keeps scores and weights in float32): close to, not bit-identical with, the
+reference.
+The crossattn baseline falls back to the reference path (:func:`supports`).
+"""
+
+from __future__ import annotations
+
+import warnings
+import weakref
+
+import torch
+import torch.nn.functional as F
+
+from sampo.world.velocity_net import VelocityNet
+from sampo.world.world_model import NextFrame
+
+
+def supports(model) -> bool:
+    """True where this path covers the model's renderer (all but the crossattn baseline)."""
+    return model.renderer.mode != "crossattn"
+
+
+def _key(model) -> tuple:
+    """Changes whenever a parameter is replaced or updated in place (optimiser steps)."""
+    return tuple((p.data_ptr(), p._version) for p in model.renderer.parameters())
+
+
+class FastSampler:
+    """Held weights of ``model.renderer`` in ``dtype`` and the restructured ODE of one frame.
+    Build it with :func:`sampler_for` (cached per model, rebuilt when its weights change).
+    ``compile=True`` runs the velocity network through ``torch.compile`` (inductor, with weight
+    freezing), one graph per token count and batch; where compiling fails it warns once and
+    runs eagerly."""
+
+    def __init__(self, model, dtype: torch.dtype, fused: bool = False, compile: bool = False):
+        r = model.renderer
+        self._model, self.renderer, self.dtype = weakref.ref(model), r, dtype
+        self.net = VelocityNet(r, dtype, fused and dtype == torch.bfloat16).eval()
+        self.compile, self._compiled = compile, None
+        self._rot: dict = {}
+        self.key = _key(model)
+
+    @property
+    def model(self):
+        return self._model()
+
+    # ------------------------------------------------------------------ time table
+    def time_table(self, plan, taus: torch.Tensor) -> list[dict]:
+        """The flow-time-dependent inputs of every block and of the head for the ODE times
+        ``taus (S,)``, computed in one batched call each: per time, per block
+        ``(shift, 1 + scale, gate) x 2`` and the head's ``(shift, 1 + scale)``."""
+        cd, s, net = self.dtype, taus.shape[0], self.net
+        temb = self.renderer.time_emb(taus.view(s, 1).to(plan.cond.device))  # (S, 1, d)
+        cond = F.silu(plan.cond.unsqueeze(0) + temb.unsqueeze(1)).to(cd)  # (S, B, 1, d)
+        blocks = []
+        for blk in net.blocks:
+            sh1, sc1, g1, sh2, sc2, g2 = blk.ada(cond).chunk(6, dim=-1)
+            blocks.append((sh1, 1 + sc1, g1, sh2, 1 + sc2, g2))
+        shift, scale = net.ada_out(cond).chunk(2, dim=-1)
+        head = (shift, 1 + scale)
+
+        def at(parts, k):
+            return tuple(p[k].contiguous() for p in parts)
+
+        return [{"blocks": [at(t, k) for t in blocks], "head": at(head, k)} for k in range(s)]
+
+    def rotation(self, plan):
+        """The rotary tables of ``plan`` as ``(C, S, perm)``: ``rope.apply`` is
+        ``x * C + x[..., perm] * S`` (``C = [cos, cos, 1]``, ``S = [-sin, sin, 0]``, ``perm``
+        swapping the two rotated halves), the same products and sums in fewer calls."""
+        if self.renderer.rope.mode == "none":
+            return None
+        cos, sin = plan.rotary
+        key = (cos.data_ptr(), sin.data_ptr(), tuple(cos.shape))
+        if key not in self._rot:
+            n, p = cos.shape
+            cfg = self.renderer.cfg
+            rest = cfg.renderer_dim // cfg.renderer_heads - 2 * p
+            one, zero = cos.new_ones(n, rest), cos.new_zeros(n, rest)
+            c = torch.cat([cos, cos, one], -1)
+            s = torch.cat([-sin, sin, zero], -1)
+            perm = None  # rest == 0 (always with pairs = head_dim // 2): the swap is a roll
+            if rest:
+                perm = torch.cat(
+                    [torch.arange(p, 2 * p), torch.arange(p), torch.arange(2 * p, 2 * p + rest)]
+                )
+                perm = perm.to(cos.device)
+            self._rot[key] = (c, s, perm, p)
+        return self._rot[key]
+
+    def velocity(self, x_tau: torch.Tensor, plan, table: dict):
+        preps = plan.act.get("blocks") or [None] * len(self.net.blocks)
+        args = (x_tau, plan.context, self.rotation(plan), table, preps, plan.act.get("head"))
+        if self.compile:
+            out = self._run_compiled(args)
+            if out is not None:
+                return out
+        return self.net(*args)
+
+    def _run_compiled(self, args):
+        try:
+            if self._compiled is None:
+                import torch._dynamo
+
+                cfg = torch._dynamo.config
+                for name in ("recompile_limit", "cache_size_limit"):
+                    if hasattr(cfg, name):
+                        setattr(cfg, name, max(getattr(cfg, name), 64))
+                self._compiled = torch.compile(self.net, dynamic=False)
+            import torch._inductor.config as inductor_config
+
+            with inductor_config.patch(freezing=True):
+                return self._compiled(*args)
+        except Exception as exc:  # no compiler, unsupported build: fall back to eager
+            msg = f"torch.compile of the renderer failed ({exc!r:.200}); running eagerly"
+            warnings.warn(msg, stacklevel=2)
+            self.compile = False
+            return None
+
+    # ------------------------------------------------------------------ one frame
+    def sample_next(self, states, history, action, noise=None, generator=None, steps=None,
+                    solver=None) -> NextFrame:  # fmt: skip
+        """:meth:`WorldModel.sample_next` on this path (same arguments, same noise draws)."""
+        model, cfg = self.model, self.model.cfg
+        b, dev = states[0].shape[0], states[0].device
+        out, drift, control = [], [], []
+        for s, side in enumerate(cfg.scales):
+            if noise is not None:
+                x0 = noise[s].to(dev, torch.float32)
+            else:
+                x0 = torch.randn((b, cfg.latent_channels, side, side), generator=generator).to(dev)
+            if cfg.sample_temperature != 1.0:
+                x0 = cfg.sample_temperature * x0
+            n = steps[s] if isinstance(steps, list) else steps
+            x1, d, c = self._solve(x0, s, out, history[s], states[s], action, n, solver)
+            out.append(model.from_flow(x1, history[s]))
+            drift.append(d)
+            control.append(c)
+        has = drift[0] is not None
+        return NextFrame(out, drift if has else None, control if has else None)
+
+    def _solve(self, x0, scale, coarse, history, state, action, steps, solver):
+        """``ode.solve`` of :meth:`WorldModel.sample_scale` with the time table."""
+        model = self.model
+        steps = steps or model.cfg.ode_steps[scale]
+        solver = solver or model.cfg.ode_solver
+        if steps < 1:
+            raise ValueError(f"ODE steps must be >= 1, got {steps}")
+        if solver not in ("euler", "heun"):
+            raise ValueError(f"unknown ODE solver {solver!r} (euler | heun)")
+        ctx = model.render_context(coarse, history, scale)
+        plan = self.renderer.prepare([ctx], state.unsqueeze(1), action, [scale])
+        dt = 1.0 / steps
+        t1 = torch.tensor([k * dt for k in range(steps)], dtype=torch.float32)
+        taus = t1 if solver == "euler" else torch.stack([t1, t1 + dt], 1).flatten()
+        table = self.time_table(plan, taus)
+        x, d_acc, c_acc = x0.float(), None, None
+        with torch.autocast(x.device.type, enabled=False):
+            for k in range(steps):
+                if solver == "euler":
+                    v, d, c = self.velocity(x, plan, table[k])
+                    x = x + dt * v.float()
+                    d_acc, c_acc = _acc(d_acc, d, dt), _acc(c_acc, c, dt)
+                    continue
+                v1, d1, c1 = self.velocity(x, plan, table[2 * k])
+                v2, d2, c2 = self.velocity(x + dt * v1.float(), plan, table[2 * k + 1])
+                x = x + 0.5 * dt * (v1.float() + v2.float())
+                d_acc = _acc(_acc(d_acc, d1, 0.5 * dt), d2, 0.5 * dt)
+                c_acc = _acc(_acc(c_acc, c1, 0.5 * dt), c2, 0.5 * dt)
+        return x, d_acc, c_acc
+
+
+def _acc(total, part, w):
+    if part is None:
+        return None
+    return part * w if total is None else total + part * w
+
+
+_SAMPLERS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def sampler_for(
+    model, dtype: torch.dtype, fused: bool = False, compile: bool = False
+) -> FastSampler:
+    """The model's :class:`FastSampler` for ``dtype``, cached per model (weakly: nothing is
+    attached to the model, which stays picklable) and rebuilt when a renderer parameter changed
+    since it was built."""
+    cache = _SAMPLERS.setdefault(model, {})
+    key = (dtype, fused, compile)
+    sampler = cache.get(key)
+    if sampler is None or sampler.key != _key(model):
+        sampler = cache[key] = FastSampler(model, dtype, fused, compile)
+    return sampler
