@@ -81,7 +81,8 @@ def _stream_after_reset(env, seed, options):
 
 
 def _rollout_with_noise(model, tok, ctx, ctx_a, plan, noise):
-    """rollout() with the per-step noise of the env, by feeding a generator-free sampler."""
+    """The reference rollout() (``fast=False``: the env's fast path must match it to float32
+    rounding) with the per-step noise of the env, by feeding a generator-free sampler."""
     steps = iter(noise)
     orig = model.sample_next
 
@@ -91,7 +92,7 @@ def _rollout_with_noise(model, tok, ctx, ctx_a, plan, noise):
 
     model.sample_next = sample_next
     try:
-        return rollout(model, ctx, plan, context_actions=ctx_a, tokenizer=tok)
+        return rollout(model, ctx, plan, context_actions=ctx_a, tokenizer=tok, fast=False)
     finally:
         del model.sample_next
 

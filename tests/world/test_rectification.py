@@ -82,13 +82,36 @@ def test_sampo_pp_off_is_bit_for_bit_the_plain_algorithm(monkeypatch):
     tok = PoolTokenizer()
     ctx = [z[:, :TC] for z in _context(tok)]
     ctx_act, plan = actions(1, TC - 1, seed=2), actions(1, HORIZON, seed=3)
-    plain = model.rollout(ctx, plan, context_actions=ctx_act, seed=11).latents
+    # the reference path (fast=False) is the plain algorithm bit for bit; the default fast path
+    # of sampo.world.sampler agrees with it to float32 rounding (tests/world/test_sampler.py)
+    plain = model.rollout(ctx, plan, context_actions=ctx_act, seed=11, fast=False).latents
     ref = _reference_rollout(model, ctx, ctx_act, plan, seed=11)
     assert all(torch.equal(a, b) for a, b in zip(plain, ref))
+    fast = model.rollout(ctx, plan, context_actions=ctx_act, seed=11).latents
     _forbid(monkeypatch)
     model.cfg.rectification_strength = 0.9  # ignored while rectification is off
-    again = model.rollout(ctx, plan, context_actions=ctx_act, seed=11).latents
+    again = model.rollout(ctx, plan, context_actions=ctx_act, seed=11, fast=False).latents
     assert all(torch.equal(a, b) for a, b in zip(plain, again))
+    again = model.rollout(ctx, plan, context_actions=ctx_act, seed=11).latents
+    assert all(torch.equal(a, b) for a, b in zip(fast, again))
+
+
+def test_sampo_pp_rectified_frames_take_the_reference_path_the_others_the_fast_one():
+    """With a one-frame context the first frame has no flow to follow (the fast path samples
+    it), the later ones are guided (the reference path): in bf16, where the fast path is
+    bit-identical, the rollout is the reference rollout bit for bit, and it is rectified."""
+    model = _sampo_pp()
+    tok = PoolTokenizer()
+    ctx = [z[:, :1] for z in _context(tok)]
+    plan = actions(2, HORIZON, seed=3)
+    kw = dict(context_actions=None, seed=11, dtype="bfloat16")
+    plain = model.rollout(ctx, plan, **kw).latents
+    model.cfg.rectification, model.cfg.rectification_strength = True, 0.5
+    fast = model.rollout(ctx, plan, **kw).latents
+    ref = model.rollout(ctx, plan, fast=False, **kw).latents
+    assert all(torch.equal(a, b) for a, b in zip(fast, ref))
+    assert torch.equal(fast[-1][:, 0], plain[-1][:, 0])  # frame 1: nothing to rectify yet
+    assert not torch.equal(fast[-1][:, 1:], plain[-1][:, 1:])  # frames 2, 3: rectified
 
 
 def test_sampo_pp_full_strength_lands_on_the_warped_latent():

@@ -32,7 +32,7 @@ def _model(**overrides):
 
 
 def _rollouts(model, dtype, b=1, n=3, **fast_kw):
-    ctx = pyramid(b, TC, seed=5)
+    ctx = pyramid(b, TC, model.cfg.latent_channels, seed=5, scales=model.cfg.scales)
     kw = dict(seed=11, dtype=dtype, return_velocities=True)
     if model.cfg.action_conditioned:
         kw.update(actions=actions(n, HORIZON, seed=6), context_actions=actions(b, TC - 1, seed=7))

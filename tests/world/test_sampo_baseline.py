@@ -140,6 +140,19 @@ def test_rollout_is_incremental_seedable_and_shares_a_context():
         solo = model.rollout(ctx, plans[i : i + 1], context_actions=ctx_act, seed=0)
         assert all(torch.equal(x[i : i + 1], y) for x, y in zip(a, solo.latents)), i
     assert a[0].shape == (3, 4, 4, 1, 1) and a[-1].shape == (3, 4, 4, 8, 8)
+    # SAMPO++'s inference-path options (sampo.world.sampler) are accepted and change nothing
+    opts = run(seed=0, shared_noise=True, fast=False, compile=True, fused=True)
+    assert all(torch.equal(x, y) for x, y in zip(a, opts))
+
+
+def test_rollout_takes_the_arguments_of_sampo_pp():
+    import inspect
+
+    from sampo.world.rollout import rollout as sampo_pp_rollout
+    from sampo.world.sampo.rollout import rollout as sampo_rollout
+
+    names = list(inspect.signature(sampo_pp_rollout).parameters)
+    assert names == list(inspect.signature(sampo_rollout).parameters)
 
 
 def _vq_tokenizer(frames: np.ndarray, codes: int = 16):

@@ -40,9 +40,13 @@ def tiny_model(seed: int = 0, **overrides) -> WorldModel:
     return WorldModel(tiny_config(**overrides))
 
 
-def pyramid(b: int, t: int, channels: int = 4, seed: int = 0) -> list[torch.Tensor]:
+def pyramid(
+    b: int, t: int, channels: int = 4, seed: int = 0, scales: list[int] | None = None
+) -> list[torch.Tensor]:
+    """A random latent pyramid ``[(b, t, channels, s, s)]`` over ``scales`` (default SCALES)."""
+    scales = list(scales or SCALES)
     g = torch.Generator().manual_seed(seed)
-    return build_pyramid(torch.randn(b, t, channels, SCALES[-1], SCALES[-1], generator=g), SCALES)
+    return build_pyramid(torch.randn(b, t, channels, scales[-1], scales[-1], generator=g), scales)
 
 
 def actions(b: int, t: int, dim: int = 2, seed: int = 1) -> torch.Tensor:

@@ -22,7 +22,8 @@ import torch
 
 from sampo.tokenizer.autoencoder import to_uint8
 from sampo.world.planner import PlannerCache
-from sampo.world.rollout import encode_context, inference_autocast
+from sampo.world.rollout import encode_context, inference_autocast, resolve_dtype
+from sampo.world.sampler import next_frame_fn
 
 
 @dataclass
@@ -68,16 +69,20 @@ class LatentStepper:
     """Batched incremental imagination with a world model and its tokenizer.
 
     ``steps`` / ``solver``: ODE steps per scale and solver (default: the model's); ``dtype``:
-    inference precision (auto | float32 | bfloat16, default: the model's ``inference_dtype``).
+    inference precision (auto | float32 | bfloat16, default: the model's ``inference_dtype``);
+    ``fast``: sample on the fast path of :mod:`sampo.world.sampler` (as ``rollout`` does: the
+    reference's numbers, bit for bit in bf16, to float32 rounding in float32).
     """
 
-    def __init__(self, model, tokenizer, steps=None, solver: str | None = None, dtype=None):
+    def __init__(self, model, tokenizer, steps=None, solver: str | None = None, dtype=None,
+                 fast: bool = True):  # fmt: skip
         self.model = model.eval()
         self.tokenizer = tokenizer
         self.cfg = model.cfg
         self.steps = steps
         self.solver = solver
         self.dtype = dtype or model.cfg.inference_dtype
+        self.fast = fast
         self.device = next(model.parameters()).device
 
     # ------------------------------------------------------------------ frames <-> latents
@@ -139,10 +144,9 @@ class LatentStepper:
             torch.cat([model.history_frames(sl.history[s]) for sl in slots])
             for s in range(cfg.num_scales)
         ]
+        sample_next = next_frame_fn(model, resolve_dtype(self.dtype, dev), self.fast)
         with inference_autocast(self.dtype, dev):
-            nxt = model.sample_next(
-                states, hwin, a, noise=noise, steps=self.steps, solver=self.solver
-            )
+            nxt = sample_next(states, hwin, a, noise=noise, steps=self.steps, solver=self.solver)
         z = [x.float() for x in nxt.latents]
         used = [h.float() for h in states]
         out = StepOutput(z)

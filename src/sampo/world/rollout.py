@@ -7,7 +7,8 @@ step), and at the end decode. A context of batch 1 with N action sequences is en
 planned once and shared by all N candidates (model-predictive control). Inference runs under
 bfloat16 autocast where the processor has fast bf16 matmul (``inference_dtype=auto``); the ODE
 state stays in float32. Each frame is sampled on the fast path of :mod:`sampo.world.sampler`
-(the same numbers as :meth:`WorldModel.sample_next`, in less time; docs/rollout_speed.md).
+(the same numbers as :meth:`WorldModel.sample_next`, in less time; docs/speed.md); frames
+guided by optical-flow rectification (Sec. III-E, off by default) on the reference path.
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ import torch
 from tqdm import tqdm
 
 from sampo.tokenizer.pyramid import build_pyramid
-from sampo.world.sampler import sampler_for, supports
+from sampo.world.sampler import next_frame_fn
 
 
 @dataclass
@@ -144,10 +145,7 @@ def rollout(
         generator = torch.Generator().manual_seed(seed)
 
     dtype = dtype or cfg.inference_dtype
-    sample_next = model.sample_next
-    if fast and supports(model):
-        sampler = sampler_for(model, resolve_dtype(dtype, dev), fused=fused, compile=compile)
-        sample_next = sampler.sample_next
+    sample_next = next_frame_fn(model, resolve_dtype(dtype, dev), fast, fused, compile)
     with inference_autocast(dtype, dev):
         # ---- encode and plan the context once (batch b)
         cache = model.init_cache()

@@ -214,3 +214,13 @@ def sampler_for(
     if sampler is None or sampler.key != _key(model):
         sampler = cache[key] = FastSampler(model, dtype, fused, compile)
     return sampler
+
+
+def next_frame_fn(model, dtype: torch.dtype, fast: bool = True, fused: bool = False,
+                  compile: bool = False):  # fmt: skip
+    """The ``sample_next`` of one frame that rollouts and steppers call: this path's (held
+    weights in ``dtype``) where ``fast`` and it covers the model (:func:`supports`), else the
+    reference :meth:`WorldModel.sample_next`. Same arguments (no rectification ``guide``)."""
+    if fast and supports(model):
+        return sampler_for(model, dtype, fused=fused, compile=compile).sample_next
+    return model.sample_next

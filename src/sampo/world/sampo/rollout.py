@@ -68,6 +68,9 @@ def rollout(
     decode: bool = True,
     dtype: str | None = None,
     incremental: bool = True,
+    fast: bool = True,  # SAMPO++'s flow-renderer inference path (sampo.world.sampler); unused
+    compile: bool = False,  # unused here
+    fused: bool = False,  # unused here
     progress: bool = False,
 ) -> RolloutOutput:
     """``sampo.world.rollout.rollout`` for :class:`SampoModel` (same arguments and output)."""
