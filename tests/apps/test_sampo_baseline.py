@@ -51,6 +51,13 @@ def test_tokenizer_budget_reads_the_continuous_runs_config_and_names_a_bad_field
     assert tokenizer_budget(run) == [
         "train.steps=600", "train.batch_size=16", "train.time_budget_minutes=14.0"
     ]  # fmt: skip
+    # stopped by its clock after 230 steps: the VQ tokenizer gets those 230 steps, no clock
+    (run / "metrics.json").write_text(json.dumps({"steps": 230, "time_budget_bound": True}))
+    assert tokenizer_budget(run) == [
+        "train.steps=230", "train.batch_size=16", "train.time_budget_minutes=0"
+    ]  # fmt: skip
+    (run / "metrics.json").write_text(json.dumps({"steps": 600, "time_budget_bound": False}))
+    assert tokenizer_budget(run)[0] == "train.steps=600"
     (run / "config.yaml").write_text(
         yaml.safe_dump({"tokenizer": {"train": {**train, "steps": "many"}}})
     )

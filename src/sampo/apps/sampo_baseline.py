@@ -5,7 +5,8 @@ evaluated on the same data, tokenizer budget and world-model budget as the SAMPO
   architecture, steps and wall-clock budget) with ``model.kind=vq``, trained once into a
   directory and shared by every seed (rerunning returns the finished run or resumes it);
   :func:`tokenizer_budget` reads that budget off a trained continuous tokenizer, so that a
-  comparison on an existing run (``table5 --from RUN``) gives both tokenizers the same one;
+  comparison on an existing run (``table5 --from RUN``) gives both tokenizers the same one (the
+  steps it really took, without a clock, when its wall-clock budget stopped it early);
 - :func:`run_sampo_baseline`: one seed: ``sampo train ... model.family=sampo`` under the
   preset's ``train`` / ``data`` sections and the world-model budget, then ``sampo eval`` on the
   held-out split; writes ``RUN/result.json`` in the layout of a table5 run (``row``, ``seed``,
@@ -49,6 +50,15 @@ def tokenizer_budget(tokenizer_run: str | Path) -> list[str]:
         if not isinstance(value, (int, float)) or isinstance(value, bool) or value < 0:
             raise ValueError(f"{path}: tokenizer.train.{key} must be a number >= 0, got {value!r}")
         out.append(f"train.{key}={value}")
+    # A run that its wall clock stopped early (metrics.json: time_budget_bound) took fewer steps
+    # than planned; the VQ tokenizer then gets those same optimiser steps without a clock, so
+    # the two tokenizers have the same budget in steps whatever the load of the machine
+    done = Path(tokenizer_run) / "metrics.json"
+    if done.is_file():
+        metrics = read_json(done, "tokenizer metrics")
+        steps = metrics.get("steps")
+        if metrics.get("time_budget_bound") and isinstance(steps, int) and steps > 0:
+            out[0], out[2] = f"train.steps={steps}", "train.time_budget_minutes=0"
     return out
 
 
