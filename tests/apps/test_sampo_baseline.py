@@ -58,6 +58,9 @@ def test_tokenizer_budget_reads_the_continuous_runs_config_and_names_a_bad_field
     ]  # fmt: skip
     (run / "metrics.json").write_text(json.dumps({"steps": 600, "time_budget_bound": False}))
     assert tokenizer_budget(run)[0] == "train.steps=600"
+    # the flat layout of older runs (the budget keys in the tokenizer section itself)
+    (run / "config.yaml").write_text(yaml.safe_dump({"tokenizer": {"model": {}, **train}}))
+    assert tokenizer_budget(run)[1] == "train.batch_size=16"
     (run / "config.yaml").write_text(
         yaml.safe_dump({"tokenizer": {"train": {**train, "steps": "many"}}})
     )

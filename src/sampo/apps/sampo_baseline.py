@@ -41,7 +41,10 @@ def tokenizer_budget(tokenizer_run: str | Path) -> list[str]:
         doc = yaml.safe_load(path.read_text())
     except yaml.YAMLError as exc:
         raise ValueError(f"{path}: not valid YAML ({exc.__class__.__name__})") from None
-    train = ((doc or {}).get("tokenizer") or {}).get("train") if isinstance(doc, dict) else None
+    tok = (doc or {}).get("tokenizer") if isinstance(doc, dict) else None
+    train = tok.get("train") if isinstance(tok, dict) else None
+    if train is None and isinstance(tok, dict) and "steps" in tok:
+        train = tok  # a run of an older sampo: the budget keys sat in the tokenizer section
     if not isinstance(train, dict):
         raise ValueError(f"{path}: no tokenizer.train section")
     out = []
