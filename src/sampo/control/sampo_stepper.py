@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from sampo.control.stepper import LatentStepper, StepOutput, _cat_caches, _row
+from sampo.control.stepper import LatentStepper, StepOutput
 from sampo.world.planner import PlannerCache
 from sampo.world.rectification import frame_tokenizer, warped_targets
 from sampo.world.rollout import inference_autocast
@@ -64,13 +64,9 @@ class SampoStepper(LatentStepper):
     def start(self, pyramid: list[torch.Tensor], context_actions: torch.Tensor | None):
         """A slot from one context ``[(1, Tc, C, s, s)]`` and its centred actions
         ``(1, Tc-1, A)`` (None for Tc = 1)."""
-        model, cfg = self.model, self.cfg
-        model.check_latents(pyramid, "context")
-        tc = pyramid[0].shape[1]
-        if cfg.action_conditioned and tc > 1:
-            model.check_actions(context_actions, (1, tc - 1), "context_actions")
-            context_actions = context_actions.float().to(self.device)
-        z = [p.float().to(self.device) for p in pyramid]
+        model = self.model
+        z, context_actions = self._context(pyramid, context_actions)
+        tc = z[0].shape[1]
         feats = context_prompts(model, z, self.tokenizer)
         cache = PlannerCache()
         with inference_autocast(self.dtype, self.device):
@@ -101,24 +97,13 @@ class SampoStepper(LatentStepper):
                     for i, z in zip(idx, self._sample(slots, idx, a, noise, flag)):
                         latents[i] = z
             nxt = [torch.cat([latents[i][s] for i in range(n)]) for s in range(cfg.num_scales)]
-            new_state: list[torch.Tensor | None] = [None] * n
-            new_cache: list[PlannerCache | None] = [None] * n
-            groups: dict[tuple[int, int], list[int]] = {}
-            for i, sl in enumerate(slots):
-                groups.setdefault((sl.cache.frames, sl.cache.next_t), []).append(i)
-            for idx in groups.values():
-                sel = torch.tensor(idx, device=dev)
-                cache = _cat_caches([slots[i].cache for i in idx])
-                h, cache = model.planner.step(
-                    cache, [x.index_select(0, sel) for x in nxt],
-                    None if a is None else a.index_select(0, sel),
-                )  # fmt: skip
-                for j, i in enumerate(idx):
-                    new_state[i], new_cache[i] = h[0][j : j + 1], _row(cache, j)
+            new_states, new_cache = self._advance_planner(slots, nxt, a)
         out = StepOutput([x.float() for x in nxt])
         for i, sl in enumerate(slots):
             hist = [(sl.history[s] + [nxt[s][i : i + 1]])[-self.keep :] for s in range(len(nxt))]
-            out.slots.append(SampoSlot(new_cache[i], new_state[i], hist, sl.prompts, sl.frames + 1))
+            out.slots.append(
+                SampoSlot(new_cache[i], new_states[i][0], hist, sl.prompts, sl.frames + 1)
+            )
         return out
 
     def _sample(self, slots, idx, a, noise, rectify: bool) -> list[list[torch.Tensor]]:

@@ -107,17 +107,25 @@ class LatentStepper:
         return [rng.standard_normal(shape, dtype=np.float32) for shape in self.noise_shapes()]
 
     # ------------------------------------------------------------------ context
+    def _context(self, pyramid: list[torch.Tensor], context_actions: torch.Tensor | None):
+        """The checked context of :meth:`start` on the model's device: the latents ``[(1, Tc, C,
+        s, s)]`` as float, and the context actions ``(1, Tc-1, A)`` as float where the model
+        takes them (else as given)."""
+        model = self.model
+        model.check_latents(pyramid, "context")
+        tc = pyramid[0].shape[1]
+        if self.cfg.action_conditioned and tc > 1:
+            model.check_actions(context_actions, (1, tc - 1), "context_actions")
+            context_actions = context_actions.float().to(self.device)
+        return [p.float().to(self.device) for p in pyramid], context_actions
+
     @torch.no_grad()
     def start(self, pyramid: list[torch.Tensor], context_actions: torch.Tensor | None) -> Slot:
         """A slot from one context: ``pyramid [(1, Tc, C, s, s)]`` and the centred actions between
         its frames ``(1, Tc-1, A)`` (None for an action-free model or Tc = 1)."""
         model, cfg = self.model, self.cfg
-        model.check_latents(pyramid, "context")
-        tc = pyramid[0].shape[1]
-        if cfg.action_conditioned and tc > 1:
-            model.check_actions(context_actions, (1, tc - 1), "context_actions")
-            context_actions = context_actions.float().to(self.device)
-        z = [p.float().to(self.device) for p in pyramid]
+        z, context_actions = self._context(pyramid, context_actions)
+        tc = z[0].shape[1]
         cache, states, prev_states = model.init_cache(), None, None
         with inference_autocast(self.dtype, self.device):
             for i in range(tc):
@@ -160,22 +168,8 @@ class LatentStepper:
             out.success = torch.sigmoid(heads.success(z))
         if heads.proprio is not None:
             out.proprio = heads.proprio(z, used, a)
-        new_states: list[list[torch.Tensor] | None] = [None] * n
-        new_cache: list[PlannerCache | None] = [None] * n
-        groups: dict[tuple[int, int], list[int]] = {}
-        for i, sl in enumerate(slots):
-            groups.setdefault((sl.cache.frames, sl.cache.next_t), []).append(i)
         with inference_autocast(self.dtype, dev):
-            for idx in groups.values():
-                sel = torch.tensor(idx, device=dev)
-                cache = _cat_caches([slots[i].cache for i in idx])
-                h, cache = model.planner.step(
-                    cache, [x.index_select(0, sel) for x in nxt.latents],
-                    None if a is None else a.index_select(0, sel),
-                )  # fmt: skip
-                for j, i in enumerate(idx):
-                    new_states[i] = [x[j : j + 1] for x in h]
-                    new_cache[i] = _row(cache, j)
+            new_states, new_cache = self._advance_planner(slots, nxt.latents, a)
         for i, sl in enumerate(slots):
             hist = [
                 (sl.history[s] + [nxt.latents[s][i : i + 1]])[-cfg.renderer_history :]
@@ -186,6 +180,31 @@ class LatentStepper:
                      None if a is None else a[i : i + 1], sl.frames + 1)
             )  # fmt: skip
         return out
+
+    def _advance_planner(
+        self, slots: list, latents: list[torch.Tensor], a: torch.Tensor | None
+    ) -> tuple[list[list[torch.Tensor]], list[PlannerCache]]:
+        """Append the new frame ``latents [(N, C, s, s)]`` (and action ``a (N, A)``) to every
+        slot's key/value cache: one batched planner step per group of slots whose caches sit at
+        the same position. Per slot its states for the next frame ``[h^s (1, D)]`` and its cache
+        (the caller holds the autocast)."""
+        n, dev = len(slots), self.device
+        new_states: list[list[torch.Tensor] | None] = [None] * n
+        new_cache: list[PlannerCache | None] = [None] * n
+        groups: dict[tuple[int, int], list[int]] = {}
+        for i, sl in enumerate(slots):
+            groups.setdefault((sl.cache.frames, sl.cache.next_t), []).append(i)
+        for idx in groups.values():
+            sel = torch.tensor(idx, device=dev)
+            cache = _cat_caches([slots[i].cache for i in idx])
+            h, cache = self.model.planner.step(
+                cache, [x.index_select(0, sel) for x in latents],
+                None if a is None else a.index_select(0, sel),
+            )  # fmt: skip
+            for j, i in enumerate(idx):
+                new_states[i] = [x[j : j + 1] for x in h]
+                new_cache[i] = _row(cache, j)
+        return new_states, new_cache
 
     @torch.no_grad()
     def context_proprio(self, slot: Slot, pyramid: list[torch.Tensor]) -> torch.Tensor | None:
