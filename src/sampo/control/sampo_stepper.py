@@ -25,7 +25,7 @@ import torch
 from sampo.control.stepper import LatentStepper, StepOutput
 from sampo.world.planner import PlannerCache
 from sampo.world.rectification import frame_tokenizer, warped_targets
-from sampo.world.rollout import inference_autocast
+from sampo.world.rollout import inference_autocast, plan_context
 from sampo.world.sampo.rollout import context_prompts
 
 
@@ -68,11 +68,8 @@ class SampoStepper(LatentStepper):
         z, context_actions = self._context(pyramid, context_actions)
         tc = z[0].shape[1]
         feats = context_prompts(model, z, self.tokenizer)
-        cache = PlannerCache()
         with inference_autocast(self.dtype, self.device):
-            for i in range(tc):
-                prev = None if (i == 0 or context_actions is None) else context_actions[:, i - 1]
-                states, cache = model.planner.step(cache, [s[:, i] for s in z], prev)
+            states, cache = plan_context(model, PlannerCache(), z, context_actions)
             prompts = None if feats is None else model.prompt_tokens(feats.to(self.device))
         hist = [[s[:, i] for i in range(max(0, tc - self.keep), tc)] for s in z]
         return SampoSlot(cache, states[0], hist, prompts, tc)

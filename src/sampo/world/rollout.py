@@ -77,6 +77,52 @@ def encode_context(model, context, tokenizer) -> list[torch.Tensor]:
     return build_pyramid(f0.reshape(b, tc, *f0.shape[1:]), model.cfg.scales)
 
 
+def rollout_inputs(model, b: int, tc: int, actions, horizon, context_actions, seed, generator):
+    """The checked plan of a rollout from a context of batch ``b`` and ``tc`` frames, on the
+    model's device: ``(n, horizon, actions, context_actions, generator)``, where an
+    action-conditioned model takes ``n`` and ``horizon`` from ``ā (N, H, A)`` and an action-free
+    one gets ``n = b`` and no actions; ``generator`` is made from ``seed`` when not given."""
+    dev = next(model.parameters()).device
+    if model.cfg.action_conditioned:
+        if actions is None or actions.dim() != 3:
+            raise ValueError("actions: an action-conditioned rollout needs ā of shape (N, H, A)")
+        n, horizon = actions.shape[:2]
+        model.check_actions(actions, (n, horizon))
+        actions = actions.float().to(dev)
+        if tc > 1:
+            model.check_actions(context_actions, (b, tc - 1), "context_actions")
+            context_actions = context_actions.float().to(dev)
+    else:
+        if horizon is None:
+            raise ValueError("horizon: an action-free rollout needs the number of frames")
+        n, actions, context_actions = b, None, None
+    if b != n and b != 1:
+        raise ValueError(f"context batch {b} must be 1 or equal the number of plans {n}")
+    if generator is None and seed is not None:
+        generator = torch.Generator().manual_seed(seed)
+    return n, horizon, actions, context_actions, generator
+
+
+def plan_context(model, cache, z_ctx: list[torch.Tensor], context_actions: torch.Tensor | None):
+    """Feed the context ``[(B, Tc, C, s, s)]`` to the planner frame by frame through its
+    key/value ``cache`` (with the actions between the frames ``(B, Tc-1, A)``, or None):
+    returns the states for the next frame and the cache."""
+    states = None
+    for i in range(z_ctx[0].shape[1]):
+        prev = None if (i == 0 or context_actions is None) else context_actions[:, i - 1]
+        states, cache = model.planner.step(cache, [z[:, i] for z in z_ctx], prev)
+    return states, cache
+
+
+def decode_latents(tokenizer, latents: list[torch.Tensor], cast=None) -> torch.Tensor:
+    """The frames ``(N, H, 3, H_img, W_img)`` float of generated latents ``[(N, H, C, s, s)]``
+    (the finest scale is f^0), decoded under the context ``cast`` (default: none)."""
+    n, horizon = latents[-1].shape[:2]
+    with torch.no_grad(), cast or contextlib.nullcontext():
+        frames = torch.as_tensor(tokenizer.decode(latents[-1].flatten(0, 1))).float()
+    return frames.reshape(n, horizon, *frames.shape[1:])
+
+
 @torch.no_grad()
 def rollout(
     model,
@@ -126,32 +172,15 @@ def rollout(
     z_ctx = encode_context(model, context, tokenizer)
     model.check_latents(z_ctx, "context")
     b, tc = z_ctx[0].shape[:2]
-    if cfg.action_conditioned:
-        if actions is None or actions.dim() != 3:
-            raise ValueError("actions: an action-conditioned rollout needs ā of shape (N, H, A)")
-        n, horizon = actions.shape[:2]
-        model.check_actions(actions, (n, horizon))
-        actions = actions.float().to(dev)
-        if tc > 1:
-            model.check_actions(context_actions, (b, tc - 1), "context_actions")
-            context_actions = context_actions.float().to(dev)
-    else:
-        if horizon is None:
-            raise ValueError("horizon: an action-free rollout needs the number of frames")
-        n, actions, context_actions = b, None, None
-    if b != n and b != 1:
-        raise ValueError(f"context batch {b} must be 1 or equal the number of plans {n}")
-    if generator is None and seed is not None:
-        generator = torch.Generator().manual_seed(seed)
+    n, horizon, actions, context_actions, generator = rollout_inputs(
+        model, b, tc, actions, horizon, context_actions, seed, generator
+    )
 
     dtype = dtype or cfg.inference_dtype
     sample_next = next_frame_fn(model, resolve_dtype(dtype, dev), fast, fused, compile)
     with inference_autocast(dtype, dev):
         # ---- encode and plan the context once (batch b)
-        cache = model.init_cache()
-        for i in range(tc):
-            prev = None if (i == 0 or context_actions is None) else context_actions[:, i - 1]
-            states, cache = model.planner.step(cache, [z[:, i] for z in z_ctx], prev)
+        states, cache = plan_context(model, model.init_cache(), z_ctx, context_actions)
         hist = [[z[:, i] for i in range(max(0, tc - cfg.renderer_history), tc)] for z in z_ctx]
         if b != n:  # share the context across the candidates
             cache = cache.expand(n)
@@ -204,12 +233,9 @@ def rollout(
         out.drift = [torch.stack([d[s] for d in drifts], 1) for s in range(cfg.num_scales)]
         out.control = [torch.stack([c[s] for c in controls], 1) for s in range(cfg.num_scales)]
     if decode and tokenizer is not None:
-        f0 = latents[-1].flatten(0, 1)
         # the reference decodes in float32; fused (bf16 fast-math) decodes in the inference dtype
-        cast = inference_autocast(dtype, dev) if fast and fused else contextlib.nullcontext()
-        with torch.no_grad(), cast:
-            frames = torch.as_tensor(tokenizer.decode(f0)).float()
-        out.frames = frames.reshape(n, horizon, *frames.shape[1:])
+        cast = inference_autocast(dtype, dev) if fast and fused else None
+        out.frames = decode_latents(tokenizer, latents, cast)
     used = [torch.stack([u[s] for u in used_states], 1) for s in range(cfg.num_scales)]
     _heads(model, out, used, actions)
     model.train(was_training)

@@ -20,7 +20,14 @@ from tqdm import tqdm
 from sampo.world.optical_flow import to_gray
 from sampo.world.planner import PlannerCache
 from sampo.world.rectification import decode_frames, frame_tokenizer, warped_targets
-from sampo.world.rollout import RolloutOutput, encode_context, inference_autocast
+from sampo.world.rollout import (
+    RolloutOutput,
+    decode_latents,
+    encode_context,
+    inference_autocast,
+    plan_context,
+    rollout_inputs,
+)
 from sampo.world.sampo.motion import motion_prompts
 
 
@@ -82,30 +89,13 @@ def rollout(
     model.check_latents(z_ctx, "context")
     z_ctx = [z.to(dev) for z in z_ctx]
     b, tc = z_ctx[0].shape[:2]
-    if cfg.action_conditioned:
-        if actions is None or actions.dim() != 3:
-            raise ValueError("actions: an action-conditioned rollout needs ā of shape (N, H, A)")
-        n, horizon = actions.shape[:2]
-        model.check_actions(actions, (n, horizon))
-        actions = actions.float().to(dev)
-        if tc > 1:
-            model.check_actions(context_actions, (b, tc - 1), "context_actions")
-            context_actions = context_actions.float().to(dev)
-    else:
-        if horizon is None:
-            raise ValueError("horizon: an action-free rollout needs the number of frames")
-        n, actions, context_actions = b, None, None
-    if b != n and b != 1:
-        raise ValueError(f"context batch {b} must be 1 or equal the number of plans {n}")
-    if generator is None and seed is not None:
-        generator = torch.Generator().manual_seed(seed)
+    n, horizon, actions, context_actions, generator = rollout_inputs(
+        model, b, tc, actions, horizon, context_actions, seed, generator
+    )
     feats = context_prompts(model, z_ctx, tokenizer)
 
     with inference_autocast(dtype or cfg.inference_dtype, dev):
-        cache = PlannerCache()
-        for i in range(tc):
-            prev = None if (i == 0 or context_actions is None) else context_actions[:, i - 1]
-            states, cache = model.planner.step(cache, [z[:, i] for z in z_ctx], prev)
+        states, cache = plan_context(model, PlannerCache(), z_ctx, context_actions)
         state = states[0]
         prompts = None if feats is None else model.prompt_tokens(feats.to(dev))
         full = [[z[:, i] for i in range(tc)] for z in z_ctx]
@@ -147,7 +137,6 @@ def rollout(
     latents = [torch.stack([g[s] for g in gen], dim=1).float() for s in range(cfg.num_scales)]
     out = RolloutOutput(latents, None, None, None)
     if decode and tokenizer is not None:
-        frames = torch.as_tensor(tokenizer.decode(latents[-1].flatten(0, 1))).float()
-        out.frames = frames.reshape(n, horizon, *frames.shape[1:])
+        out.frames = decode_latents(tokenizer, latents)
     model.train(was_training)
     return out
