@@ -199,3 +199,22 @@ class WorldEval:
         pred = np.concatenate([real[:, : self.context], pred], axis=1)
         rows = [np.concatenate([r, p], axis=1) for r, p in zip(real, pred)]  # GT above, pred below
         save_video(np.concatenate(rows, axis=2), Path(out_dir) / "rollout", fps=self.fps)
+
+
+def held_out_callbacks(store: EpisodeStore, tokenizer, data, d, seed: int, eval_fn, sample_fn,
+                       latents: Any | None = None):  # fmt: skip
+    """The ``eval_fn`` / ``sample_fn`` of a training run on the store at ``data`` with the data
+    settings ``d`` (``DataConfig`` fields: eval_split, context, horizon, eval_clips, sample_clips,
+    cf_chunk): those given, else :class:`WorldEval`'s on the ``d.eval_split`` episodes (none
+    when ``d.eval_clips`` is 0 or the split is empty, which is said)."""
+    if d.eval_clips > 0 and (eval_fn is None or sample_fn is None):
+        if store.episode_ids(d.eval_split):
+            checks = WorldEval(
+                store, tokenizer, d.eval_split, d.context, d.horizon, clips=d.eval_clips,
+                sample_clips=d.sample_clips, latents=latents, cf_chunk=d.cf_chunk, seed=seed,
+            )  # fmt: skip
+            eval_fn = eval_fn or checks.eval_fn
+            sample_fn = sample_fn or (checks.sample_fn if d.sample_clips > 0 else None)
+        else:
+            print(f"[train] {data}: no {d.eval_split!r} episodes, so no held-out checks")
+    return eval_fn, sample_fn

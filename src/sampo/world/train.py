@@ -255,19 +255,11 @@ def train_world_model(
         raise ValueError(
             f"{data}: no training window of {d.context + d.horizon} frames in split {d.split!r}"
         )
-    if d.eval_clips > 0 and (eval_fn is None or sample_fn is None):
-        if store.episode_ids(d.eval_split):
-            from sampo.world.checks import WorldEval
+    from sampo.world.checks import held_out_callbacks
 
-            checks = WorldEval(
-                store, tok, d.eval_split, d.context, d.horizon, clips=d.eval_clips,
-                sample_clips=d.sample_clips, latents=latents, cf_chunk=d.cf_chunk,
-                seed=cfg.train.seed,
-            )  # fmt: skip
-            eval_fn = eval_fn or checks.eval_fn
-            sample_fn = sample_fn or (checks.sample_fn if d.sample_clips > 0 else None)
-        else:
-            print(f"[train] {data}: no {d.eval_split!r} episodes, so no held-out checks")
+    eval_fn, sample_fn = held_out_callbacks(
+        store, tok, data, d, cfg.train.seed, eval_fn, sample_fn, latents
+    )
     torch.manual_seed(cfg.train.seed)
     model = WorldModel(cfg.model)
     trainer = Trainer(
@@ -291,10 +283,16 @@ def train_world_model(
         },
     )
     result = trainer.fit()
-    if trainer.is_main and result.status == "completed":
-        # the final weights (EMA if on) as the checkpoint holds them: also right when fit found
-        # the run finished and trained nothing, and whatever wrapped the model (DDP / FSDP)
-        final = WorldModel(cfg.model)
-        ckpt.load_weights(final, Path(out) / "final", ema=cfg.train.ema)
-        final.save_pretrained(Path(out) / "model", tokenizer=tok)
+    save_final_model(trainer, result, out, WorldModel, cfg.model, tok)
     return result
+
+
+def save_final_model(trainer: Trainer, result: TrainResult, out, model_cls, model_cfg, tok):
+    """Save a completed run's model in ``out/model`` (its tokenizer bundled): the final weights
+    (EMA if on) as the checkpoint ``out/final`` holds them, loaded into a fresh ``model_cls``;
+    also right when fit found the run finished and trained nothing, and whatever wrapped the
+    model (DDP / FSDP). Only the main process writes."""
+    if trainer.is_main and result.status == "completed":
+        final = model_cls(model_cfg)
+        ckpt.load_weights(final, Path(out) / "final", ema=trainer.cfg.ema)
+        final.save_pretrained(Path(out) / "model", tokenizer=tok)

@@ -26,7 +26,6 @@ from tqdm import tqdm
 from sampo.core.config import ConfigError, load_config, read_preset
 from sampo.data.store import EpisodeStore
 from sampo.data.windows import WindowDataset
-from sampo.engine import checkpoint as ckpt
 from sampo.engine.objective import Objective
 from sampo.engine.state import StepState, TrainResult
 from sampo.engine.trainer import Trainer
@@ -42,6 +41,7 @@ from sampo.world.sampo.config import (
 from sampo.world.sampo.model import SampoModel
 from sampo.world.sampo.motion import episode_flows, prompt_features, trajectories
 from sampo.world.sampo.tokens import flatten_tokens
+from sampo.world.train import save_final_model
 
 
 # ---------------------------------------------------------------------------------- config
@@ -225,18 +225,9 @@ def train_sampo(
         )
     tokens = TokenStore.build(store, tok, store.episode_ids(d.split), d.context, cfg.model,
                               progress=progress and cfg.train.progress)  # fmt: skip
-    if d.eval_clips > 0 and (eval_fn is None or sample_fn is None):
-        if store.episode_ids(d.eval_split):
-            from sampo.world.checks import WorldEval
+    from sampo.world.checks import held_out_callbacks
 
-            checks = WorldEval(
-                store, tok, d.eval_split, d.context, d.horizon, clips=d.eval_clips,
-                sample_clips=d.sample_clips, cf_chunk=d.cf_chunk, seed=cfg.train.seed,
-            )  # fmt: skip
-            eval_fn = eval_fn or checks.eval_fn
-            sample_fn = sample_fn or (checks.sample_fn if d.sample_clips > 0 else None)
-        else:
-            print(f"[train] {data}: no {d.eval_split!r} episodes, so no held-out checks")
+    eval_fn, sample_fn = held_out_callbacks(store, tok, data, d, cfg.train.seed, eval_fn, sample_fn)
     torch.manual_seed(cfg.train.seed)
     model = SampoModel(cfg.model)
     model.codebook.copy_from(tok)
@@ -255,10 +246,5 @@ def train_sampo(
         },
     )
     result = trainer.fit()
-    if trainer.is_main and result.status == "completed":
-        # the final weights (EMA if on) as the checkpoint holds them (the codebook copy too):
-        # also right when fit found the run finished and trained nothing
-        final = SampoModel(cfg.model)
-        ckpt.load_weights(final, Path(out) / "final", ema=cfg.train.ema)
-        final.save_pretrained(Path(out) / "model", tokenizer=tok)
+    save_final_model(trainer, result, out, SampoModel, cfg.model, tok)  # the codebook copy too
     return result
