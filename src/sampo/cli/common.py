@@ -15,6 +15,37 @@ def add_common(p: argparse.ArgumentParser, data: bool = True, out: bool = True) 
     p.add_argument("overrides", nargs="*", metavar="key=value", help="config overrides")
 
 
+def add_checkpoint(p: argparse.ArgumentParser) -> None:
+    """The optional CHECKPOINT of the commands that default to the shipped model."""
+    p.add_argument(
+        "checkpoint",
+        nargs="?",
+        metavar="CHECKPOINT",
+        help="saved world model or run directory (default: the shipped pusht model)",
+    )
+
+
+def add_ode_steps(p: argparse.ArgumentParser) -> None:
+    """``--ode-steps N [N ...]``: ODE steps per scale (None: the model's)."""
+    p.add_argument(
+        "--ode-steps",
+        type=int,
+        nargs="+",
+        metavar="N",
+        help="ODE steps per scale (default: the model's)",
+    )
+
+
+def add_tokenizer(p: argparse.ArgumentParser) -> None:
+    """``--tokenizer DIR`` (required): the frozen tokenizer of a command."""
+    p.add_argument(
+        "--tokenizer",
+        metavar="DIR",
+        required=True,
+        help="tokenizer run directory (from train-tokenizer) or saved tokenizer",
+    )
+
+
 def require(args: argparse.Namespace, *names: str) -> None:
     """Refuse a command run without the ``--data`` / ``--out`` directories it needs."""
     for name in names:

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import argparse
 
+from sampo.cli.common import add_checkpoint, add_ode_steps
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
@@ -18,22 +20,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         "(download the session as mp4). CHECKPOINT is a saved world model or a `sampo train` "
         "run directory (then --data gives its episode store); without it, the shipped model.",
     )
-    p.add_argument(
-        "checkpoint",
-        nargs="?",
-        metavar="CHECKPOINT",
-        help="saved world model or run directory (default: the shipped pusht model)",
-    )
+    add_checkpoint(p)
     p.add_argument("--data", metavar="DIR", help="episode store of the model (contexts, bounds)")
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default: 127.0.0.1)")
     p.add_argument("--port", type=int, default=8765, help="port (default: 8765; 0: a free one)")
-    p.add_argument(
-        "--ode-steps",
-        type=int,
-        nargs="+",
-        metavar="N",
-        help="ODE steps per scale (default: the model's)",
-    )
+    add_ode_steps(p)
     p.add_argument(
         "--dtype",
         choices=("auto", "float32", "bfloat16"),

@@ -6,6 +6,8 @@ from __future__ import annotations
 import argparse
 import json
 
+from sampo.cli.common import add_checkpoint, add_ode_steps
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
@@ -18,12 +20,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "CHECKPOINT is a saved world model or a `sampo train` run directory; without it, the "
         "shipped model (sampo.pretrained('pusht')).",
     )
-    p.add_argument(
-        "checkpoint",
-        nargs="?",
-        metavar="CHECKPOINT",
-        help="saved world model or run directory (default: the shipped pusht model)",
-    )
+    add_checkpoint(p)
     p.add_argument("--data", metavar="DIR", required=True, help="episode store")
     p.add_argument("--episode", type=int, default=0, metavar="N", help="episode index")
     p.add_argument("--out", metavar="OUT.mp4", required=True, help="video to write")
@@ -32,13 +29,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--steps", type=int, metavar="K", help="imagined frames (default: all)")
     p.add_argument("--context", type=int, default=2, metavar="TC", help="real context frames")
     p.add_argument("--seed", type=int, default=0, help="sampling seed")
-    p.add_argument(
-        "--ode-steps",
-        type=int,
-        nargs="+",
-        metavar="N",
-        help="ODE steps per scale (default: the model's)",
-    )
+    add_ode_steps(p)
     p.add_argument(
         "--dtype",
         choices=("auto", "float32", "bfloat16"),

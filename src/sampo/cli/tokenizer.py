@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from sampo.cli.common import add_common, require
+from sampo.cli.common import add_common, add_tokenizer, require
 from sampo.core.config import load_config
 from sampo.tokenizer.cache import EncodeConfig
 
@@ -43,12 +43,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "either changes; rerunning rebuilds a stale cache and resumes an interrupted one.",
     )
     add_common(p)
-    p.add_argument(
-        "--tokenizer",
-        metavar="DIR",
-        required=True,
-        help="tokenizer run directory (from train-tokenizer) or saved tokenizer",
-    )
+    add_tokenizer(p)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_encode)
 

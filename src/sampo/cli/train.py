@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from sampo.cli.common import add_common, require
+from sampo.cli.common import add_common, add_tokenizer, require
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -21,12 +21,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "OUT/metrics.json, OUT/log.jsonl, OUT/tensorboard, OUT/checkpoints.",
     )
     add_common(p)
-    p.add_argument(
-        "--tokenizer",
-        metavar="DIR",
-        required=True,
-        help="tokenizer run directory (from train-tokenizer) or saved tokenizer",
-    )
+    add_tokenizer(p)
     p.add_argument(
         "--cache",
         metavar="DIR",
