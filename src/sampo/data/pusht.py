@@ -26,7 +26,7 @@ from tqdm import tqdm
 
 from sampo.core.config import ConfigError
 from sampo.core.io import atomic_write_json
-from sampo.core.lock import dir_entries, locks_dir
+from sampo.core.lock import locks_dir
 from sampo.data.actions import ActionNormalizer
 from sampo.data.meta import DatasetMeta, EpisodeRecord
 from sampo.data.pusht_policies import POLICIES, SceneState, block_centroid, make_policy
@@ -35,7 +35,7 @@ from sampo.data.store import (
     EpisodeStore,
     clean_partial_episodes,
     episode_name,
-    read_meta,
+    existing_store_complete,
     write_episode,
     write_meta,
 )
@@ -219,19 +219,9 @@ def collect_pusht(
     cfg.validate()
     out = Path(out)
     t0 = time.time()
-    if (out / "meta.json").exists():
-        old = read_meta(out)
-        if old.info.get("collect") != _settings(cfg):
-            raise ValueError(
-                f"{out / 'meta.json'}: a dataset with other collection settings is already there "
-                "(choose another --out, or delete it)"
-            )
-        if old.complete:
-            return dataset_summary(EpisodeStore.open(out))
-    elif dir_entries(out):
-        raise ValueError(
-            f"{out}: directory exists and is not an episode store; choose another --out"
-        )
+    other = "a dataset with other collection settings"
+    if existing_store_complete(out, "collect", _settings(cfg), other):
+        return dataset_summary(EpisodeStore.open(out))
     meta = _base_meta(cfg)
     write_meta(out, meta)
     clean_partial_episodes(out)

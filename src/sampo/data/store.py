@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from sampo.core.io import atomic_write_json, file_sha256, read_json
+from sampo.core.lock import dir_entries
 from sampo.data.episode_format import (
     ARRAY_DTYPES,
     EPISODE_ARRAYS,
@@ -139,6 +140,26 @@ def read_meta(root: str | Path) -> DatasetMeta:
     if not Path(root).is_dir():
         raise FileNotFoundError(f"{root}: dataset directory not found")
     return DatasetMeta.from_json(read_json(path, "dataset metadata"), where=path)
+
+
+def existing_store_complete(out: Path, key: str, settings: dict, other: str) -> bool:
+    """Whether the store a writer resumes at ``out`` is already complete: the writer's
+    ``settings`` must equal those recorded under ``meta.info[key]`` (else ``other`` names what is
+    there in the error), and a folder that is not a store must be empty (a new or partly written
+    store, False)."""
+    if (out / "meta.json").exists():
+        old = read_meta(out)
+        if old.info.get(key) != settings:
+            raise ValueError(
+                f"{out / 'meta.json'}: {other} is already there "
+                "(choose another --out, or delete it)"
+            )
+        return old.complete
+    if dir_entries(out):
+        raise ValueError(
+            f"{out}: directory exists and is not an episode store; choose another --out"
+        )
+    return False
 
 
 class EpisodeStore:

@@ -29,7 +29,6 @@ import numpy as np
 from tqdm import tqdm
 
 from sampo.core.io import atomic_write_json
-from sampo.core.lock import dir_entries
 from sampo.data.importers.finalize import finalize_import
 from sampo.data.importers.media import resize_frame
 from sampo.data.importers.write import write_source_episode
@@ -39,6 +38,7 @@ from sampo.data.store import (
     EpisodeStore,
     clean_partial_episodes,
     episode_name,
+    existing_store_complete,
     read_meta,
     write_meta,
 )
@@ -177,19 +177,8 @@ def run_import(importer: Importer, out: str | Path, progress: bool = True) -> di
     opts.validate()
     settings = import_settings(importer.name, importer.src, opts)
     t0 = time.time()
-    if (out / "meta.json").exists():
-        old = read_meta(out)
-        if old.info.get("import") != settings:
-            raise ValueError(
-                f"{out / 'meta.json'}: a store imported with other settings is already there "
-                "(choose another --out, or delete it)"
-            )
-        if old.complete:
-            return dataset_summary(EpisodeStore.open(out))
-    elif dir_entries(out):
-        raise ValueError(
-            f"{out}: directory exists and is not an episode store; choose another --out"
-        )
+    if existing_store_complete(out, "import", settings, "a store imported with other settings"):
+        return dataset_summary(EpisodeStore.open(out))
     src_info = importer.info()
     if opts.camera and not src_info.cameras:
         raise ValueError(f"{importer.src}: format {importer.name!r} has one view; drop --camera")
