@@ -5,12 +5,26 @@ rerun that finds every run done."""
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import yaml
 
 from sampo.apps.table5 import ROWS, Table5Config, build_table, render_table
 from sampo.cli import main
 from tests.test_quickstart import TINY_PRESET, TINY_PROTOCOL
+
+
+def _reproduce_args(tmp_path: Path, rows: str) -> tuple[Path, list[str]]:
+    """The table's folder and a one-seed ``sampo reproduce table5`` of ``rows`` on the tiny preset
+    and protocol (written in ``tmp_path``)."""
+    preset, protocol = tmp_path / "tiny.yaml", tmp_path / "tiny-protocol.yaml"
+    preset.write_text(yaml.safe_dump(TINY_PRESET))
+    protocol.write_text(yaml.safe_dump(TINY_PROTOCOL))
+    out = tmp_path / "t5"
+    args = ["reproduce", "table5", "--out", str(out), "--preset", str(preset), "--protocol",
+            str(protocol), "--rows", rows, "--seeds", "1", "--workers", "1",
+            "--budget-minutes", "1", "--quiet", "num_videos=2"]  # fmt: skip
+    return out, args
 
 
 def _result(row, seed, cf, noop):
@@ -36,13 +50,7 @@ def test_table_reports_mean_std_and_whether_each_step_moved_as_in_the_paper():
 
 
 def test_reproduce_table5_runs_each_row_on_shared_inputs_and_resumes(tmp_path, capsys):
-    preset, protocol = tmp_path / "tiny.yaml", tmp_path / "tiny-protocol.yaml"
-    preset.write_text(yaml.safe_dump(TINY_PRESET))
-    protocol.write_text(yaml.safe_dump(TINY_PROTOCOL))
-    out = tmp_path / "t5"
-    args = ["reproduce", "table5", "--out", str(out), "--preset", str(preset), "--protocol",
-            str(protocol), "--rows", "continuous_renderer,acvf", "--seeds", "1", "--workers", "1",
-            "--budget-minutes", "1", "--quiet", "num_videos=2"]  # fmt: skip
+    out, args = _reproduce_args(tmp_path, "continuous_renderer,acvf")
     assert main(args) == 0
     table = json.loads((out / "table5.json").read_text())
     assert [r["row"] for r in table["rows"]] == ["continuous_renderer", "acvf"]
@@ -64,13 +72,7 @@ def test_reproduce_table5_runs_each_row_on_shared_inputs_and_resumes(tmp_path, c
 
 
 def test_sampo_row_comes_first_on_its_own_vq_tokenizer_with_the_same_budgets(tmp_path, capsys):
-    preset, protocol = tmp_path / "tiny.yaml", tmp_path / "tiny-protocol.yaml"
-    preset.write_text(yaml.safe_dump(TINY_PRESET))
-    protocol.write_text(yaml.safe_dump(TINY_PROTOCOL))
-    out = tmp_path / "t5"
-    args = ["reproduce", "table5", "--out", str(out), "--preset", str(preset), "--protocol",
-            str(protocol), "--rows", "sampo,continuous_renderer", "--seeds", "1", "--workers",
-            "1", "--budget-minutes", "1", "--quiet", "num_videos=2"]  # fmt: skip
+    out, args = _reproduce_args(tmp_path, "sampo,continuous_renderer")
     assert main(args) == 0
     table = json.loads((out / "table5.json").read_text())
     sampo, base = table["rows"]
