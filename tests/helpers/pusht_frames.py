@@ -7,9 +7,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from sampo.data.meta import DatasetMeta
 from sampo.data.pusht_detect import AGENT_RADIUS, PALETTE, pixel_to_world
-from sampo.data.store import write_episode, write_meta
+from tests.helpers.tiny_world import write_store
 
 BLOCK_CENTROID_Y = 40.714  # the T's area centroid below its origin (body frame, angle 0)
 
@@ -37,8 +36,8 @@ def write_pusht_like_store(root, episodes: int = 4, length: int = 24, seed: int 
     """A store that says it comes from gym-pusht: the agent follows its actions (dx, dy in
     [-1, 1], 16 world units per unit), pushing nothing; the block slides on a fixed path."""
     rng = np.random.default_rng(seed)
-    records = []
-    for e in range(episodes):
+    eps = []
+    for _ in range(episodes):
         actions = rng.uniform(-1, 1, size=(length - 1, 2)).astype(np.float32)
         actions[rng.random(length - 1) < 0.2] = 0.0
         agent = rng.uniform(120, 390, size=2)
@@ -49,19 +48,6 @@ def write_pusht_like_store(root, episodes: int = 4, length: int = 24, seed: int 
             if t < length - 1:
                 agent = np.clip(agent + 16.0 * actions[t], 40, 470)
                 block = np.clip(block + np.array([8.0, 0.0]) * (t % 2), 80, 430)
-        records.append(write_episode(root, e, np.stack(frames), actions))
-    meta = DatasetMeta(
-        fps=10.0,
-        image_shape=(64, 64, 3),
-        action_dim=2,
-        action_names=["dx", "dy"],
-        action_low=[-1.0, -1.0],
-        action_high=[1.0, 1.0],
-        noop_action=[0.0, 0.0],
-        noop_source="explicit",
-        splits={"train": [0], "val": [], "test": list(range(1, episodes))},
-        episodes=records,
-        source="gym-pusht (synthetic test frames)",
-    )
-    write_meta(root, meta)
-    return root
+        eps.append((np.stack(frames), actions))
+    splits = {"train": [0], "val": [], "test": list(range(1, episodes))}
+    return write_store(root, eps, splits, source="gym-pusht (synthetic test frames)")

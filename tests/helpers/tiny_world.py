@@ -75,8 +75,10 @@ def write_store(
     episodes: list[tuple[np.ndarray, np.ndarray]],
     splits: dict[str, list[int]],
     noop: bool = True,
+    source: str = "",
 ) -> Path:
-    """An episode store of ``(frames (T, 64, 64, 3), actions (T-1, 2) in [-1, 1])`` episodes."""
+    """An episode store of ``(frames (T, 64, 64, 3), actions (T-1, 2) in [-1, 1])`` episodes
+    (``source``: what the metadata says it comes from)."""
     records = [write_episode(root, i, f, a.astype(np.float32)) for i, (f, a) in enumerate(episodes)]
     meta = DatasetMeta(
         fps=10.0,
@@ -89,6 +91,7 @@ def write_store(
         noop_source="explicit" if noop else "absent",
         splits={"train": [], "val": [], "test": [], **splits},
         episodes=records,
+        source=source,
     )
     write_meta(root, meta)
     return root
