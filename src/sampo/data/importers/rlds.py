@@ -55,28 +55,15 @@ def flatten_features(node: dict, prefix: str = "", where: str = "features.json")
     key = prefix.rstrip("/")
     if "sequence" in node:
         return flatten_features(node["sequence"]["feature"], prefix, where)
-    if "image" in node:
-        spec = node["image"]
-        return [
-            Leaf(
-                key,
-                "image",
-                spec.get("dtype", "uint8"),
-                _dims(spec, where, key),
-                spec.get("encodingFormat", "png"),
-            )
-        ]
-    if "tensor" in node:
-        spec = node["tensor"]
-        return [
-            Leaf(
-                key,
-                "tensor",
-                spec.get("dtype", "float32"),
-                _dims(spec, where, key),
-                spec.get("encoding", "none"),
-            )
-        ]
+    # (kind, default dtype, the field naming its encoding, default encoding)
+    for kind, dtype, enc, enc_default in (
+        ("image", "uint8", "encodingFormat", "png"),
+        ("tensor", "float32", "encoding", "none"),
+    ):
+        if kind in node:
+            spec = node[kind]
+            dims = _dims(spec, where, key)
+            return [Leaf(key, kind, spec.get("dtype", dtype), dims, spec.get(enc, enc_default))]
     if "text" in node:
         return [Leaf(key, "text", "string", ())]
     if "classLabel" in node:
