@@ -40,21 +40,22 @@ def panel(frame: np.ndarray, caption: str, scale: int = 4, note: str = "") -> np
     return np.asarray(img)
 
 
+def _join(images: list[np.ndarray], gap: int, axis: int) -> np.ndarray:
+    """``images`` ``(H, W, 3)`` concatenated along ``axis``, ``gap`` dark pixels between two."""
+    shape = list(images[0].shape)
+    shape[axis] = gap
+    sep = np.full(shape, 24, np.uint8)
+    out = []
+    for i, im in enumerate(images):
+        out += [im] if i == 0 else [sep, im]
+    return np.concatenate(out, axis=axis)
+
+
 def side_by_side(panels: list[np.ndarray], gap: int = 4) -> np.ndarray:
     """Panels of one height in a row, separated by ``gap`` dark pixels."""
-    h = panels[0].shape[0]
-    sep = np.full((h, gap, 3), 24, np.uint8)
-    row = []
-    for i, p in enumerate(panels):
-        row += [p] if i == 0 else [sep, p]
-    return np.concatenate(row, axis=1)
+    return _join(panels, gap, axis=1)
 
 
 def stack(rows: list[np.ndarray], gap: int = 4) -> np.ndarray:
     """Rows of one width above each other."""
-    w = rows[0].shape[1]
-    sep = np.full((gap, w, 3), 24, np.uint8)
-    out = []
-    for i, r in enumerate(rows):
-        out += [r] if i == 0 else [sep, r]
-    return np.concatenate(out, axis=0)
+    return _join(rows, gap, axis=0)
