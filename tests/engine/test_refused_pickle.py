@@ -13,7 +13,12 @@ import torch
 from sampo.core.io import file_sha256
 from sampo.engine import LossFunction, Trainer
 from sampo.engine import checkpoint as ckpt
-from tests.engine.train_toy import RegressionData, make_model, noisy_loss, resumable_config
+from tests.engine.train_toy import (
+    RegressionData,
+    make_model,
+    noisy_loss,
+    reference_and_stopped_run,
+)
 from tests.engine.train_toy import train_losses as losses_of
 
 
@@ -54,16 +59,7 @@ def test_a_refused_pickle_is_one_line_naming_the_file(tmp_path):
 
 def test_resume_falls_back_to_the_previous_valid_checkpoint(tmp_path):
     data = RegressionData()
-    ref = tmp_path / "ref"
-    Trainer(LossFunction(make_model(), noisy_loss), data, ref, resumable_config()).fit()
-
-    def stop_at_8(trainer, step, record):
-        if step == 8:
-            trainer.request_stop()
-
-    run = tmp_path / "run"
-    cfg = resumable_config(ckpt_every=4)
-    Trainer(LossFunction(make_model(), noisy_loss), data, run, cfg, on_step=stop_at_8).fit()
+    run, cfg = reference_and_stopped_run(tmp_path, data)
     marker = tmp_path / "unpickled"
     _plant(run / "checkpoints" / "step_0000008", "optimizer.pt", {"optimizer": Payload(marker)})
     with pytest.warns(RuntimeWarning, match="skipping checkpoint .*step_0000008.*optimizer.pt"):

@@ -27,6 +27,7 @@ from tests.engine.train_toy import (
     make_model,
     mse_loss,
     noisy_loss,
+    reference_and_stopped_run,
     resumable_config,
     toy_schedule,
     train_losses,
@@ -123,17 +124,7 @@ def test_resumed_run_reproduces_the_uninterrupted_losses_exactly(tmp_path):
 
 def test_auto_resume_skips_a_corrupt_newest_checkpoint(tmp_path):
     data = RegressionData()
-    Trainer(
-        LossFunction(make_model(), noisy_loss), data, tmp_path / "ref", resumable_config()
-    ).fit()
-
-    def stop_at_8(trainer, step, record):
-        if step == 8:
-            trainer.request_stop()
-
-    run = tmp_path / "run"
-    cfg = resumable_config(ckpt_every=4)
-    Trainer(LossFunction(make_model(), noisy_loss), data, run, cfg, on_step=stop_at_8).fit()
+    run, cfg = reference_and_stopped_run(tmp_path, data)
     newest = run / "checkpoints" / "step_0000008" / "optimizer.pt"
     newest.write_bytes(newest.read_bytes()[:-7])  # a torn write
     with pytest.warns(RuntimeWarning, match="skipping checkpoint .*step_0000008"):

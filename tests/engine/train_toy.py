@@ -12,7 +12,7 @@ import torch
 from torch import nn
 from torch.utils.data import Dataset
 
-from sampo.engine import StepState, TrainConfig
+from sampo.engine import LossFunction, StepState, TrainConfig, Trainer
 from sampo.engine.logger import read_log
 
 DIM = 4
@@ -93,6 +93,24 @@ def resumable_config(**overrides: Any) -> TrainConfig:
     """Grad accumulation, EMA, and epochs crossed mid-step (40 samples, 16 per step): everything a
     resume has to restore."""
     return fast_config(grad_accum=2, ema_decay=0.9, **overrides)
+
+
+def reference_and_stopped_run(tmp_path: Path, data: Dataset) -> tuple[Path, TrainConfig]:
+    """A whole ``resumable_config`` run of the noisy loss in ``tmp_path/ref``, and the same run in
+    ``tmp_path/run`` with a checkpoint every 4 steps, stopped after step 8: returns the stopped
+    run's folder and its config (to resume it with)."""
+    Trainer(
+        LossFunction(make_model(), noisy_loss), data, tmp_path / "ref", resumable_config()
+    ).fit()
+
+    def stop_at_8(trainer, step, record):
+        if step == 8:
+            trainer.request_stop()
+
+    run = tmp_path / "run"
+    cfg = resumable_config(ckpt_every=4)
+    Trainer(LossFunction(make_model(), noisy_loss), data, run, cfg, on_step=stop_at_8).fit()
+    return run, cfg
 
 
 def train_losses(run_dir: Path) -> dict[int, float]:
