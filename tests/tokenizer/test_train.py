@@ -238,39 +238,23 @@ def test_shipped_preset_loads_from_its_tokenizer_section():
     assert cfg.train.betas == [0.9, 0.99] and cfg.train.weight_decay == 0.0
 
 
+def _train_tokenizer_cli(store, out, *args: str) -> int:
+    """``sampo train-tokenizer --data STORE --out OUT ARGS...``: its exit code."""
+    return main(["train-tokenizer", "--data", str(store.root), "--out", str(out), *args])
+
+
 def test_train_tokenizer_command_line(pusht_store, tmp_path, capsys):
     out = tmp_path / "run"
-    rc = main(
-        [
-            "train-tokenizer",
-            "--data",
-            str(pusht_store.root),
-            "--out",
-            str(out),
-            "--quiet",
-            "model.channels=[16,32,32]",
-            "model.enc_blocks=[0,1,1]",
-            "model.dec_blocks=[0,1,1]",
-            "train.steps=2",
-            "train.batch_size=2",
-            "train.eval_every=0",
-            "stats_frames=8",
-        ]
-    )
+    rc = _train_tokenizer_cli(
+        pusht_store, out, "--quiet", "model.channels=[16,32,32]", "model.enc_blocks=[0,1,1]",
+        "model.dec_blocks=[0,1,1]", "train.steps=2", "train.batch_size=2", "train.eval_every=0",
+        "stats_frames=8",
+    )  # fmt: skip
     assert rc == 0 and "PSNR" in capsys.readouterr().out
     assert json.loads((out / "metrics.json").read_text())["lpips_term"]  # the default adds LPIPS
     assert (out / "metrics.json").exists() and (out / "tokenizer" / "tokenizer.json").exists()
     shutil.rmtree(out)
-    rc = main(
-        [
-            "train-tokenizer",
-            "--data",
-            str(pusht_store.root),
-            "--out",
-            str(out),
-            "model.downsample=3",
-        ]
-    )
+    rc = _train_tokenizer_cli(pusht_store, out, "model.downsample=3")
     assert rc == 2 and "downsample" in capsys.readouterr().err
 
 
@@ -280,7 +264,7 @@ def test_the_old_top_level_training_keys_are_refused_with_their_new_name(
     out = tmp_path / "run"
     for old, new in (("steps=2", "train.steps=2"), ("checkpoint_every=5", "train.ckpt_every=5"),
                      ("bf16=false", "train.precision=fp32")):  # fmt: skip
-        rc = main(["train-tokenizer", "--data", str(pusht_store.root), "--out", str(out), old])
+        rc = _train_tokenizer_cli(pusht_store, out, old)
         err = capsys.readouterr().err
         assert rc == 2 and new in err and len(err.strip().splitlines()) == 1, err
     assert not out.exists()
