@@ -50,10 +50,45 @@ def training_background(cfg: TokenizerTrainConfig, source: FrameSource) -> torch
     return background_frame(to_float(source.get(idx), torch.device("cpu")))
 
 
-class TokenizerObjective(Objective):
-    """The loss on a batch of uint8 frames ``(B, H, W, 3)``; see the module docstring."""
+class ReconstructionObjective(Objective):
+    """The image terms of both tokenizers' losses on uint8 frames ``(B, H, W, 3)``: the
+    edge-weighted L1 + MSE reconstruction (with its foreground term), computed in float32, and
+    ``lpips_weight`` * LPIPS when an LPIPS network is given."""
 
     frozen = ("lpips",)
+
+    def __init__(self, model, cfg, lpips=None, background=None) -> None:
+        super().__init__(model)
+        self.weights = (cfg.l1_weight, cfg.mse_weight, cfg.edge_weight)
+        self.foreground_weight = cfg.foreground_weight
+        self.lpips_weight = cfg.lpips_weight
+        self.lpips = lpips.eval().requires_grad_(False) if lpips is not None else None
+        self.register_buffer("background", background, persistent=False)
+
+    @staticmethod
+    def images(batch: torch.Tensor) -> torch.Tensor:
+        """uint8 ``(B, H, W, 3)`` -> float ``(B, 3, H, W)`` in [0, 1]."""
+        return batch.permute(0, 3, 1, 2).float().div_(255.0)
+
+    def reconstruction(self, recon: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+        l1, mse, edge = self.weights
+        with torch.autocast(x.device.type, enabled=False):
+            return reconstruction_loss(
+                recon, x, l1, mse, edge,
+                background=self.background, foreground_weight=self.foreground_weight,
+            )  # fmt: skip
+
+    def with_lpips(self, loss, terms: dict, recon: torch.Tensor, x: torch.Tensor):
+        """``loss`` plus the LPIPS term (recorded in ``terms``) when there is a network."""
+        if self.lpips is None:
+            return loss
+        lp = self.lpips(recon.float() * 2 - 1, x * 2 - 1).mean().float()
+        terms["lpips"] = lp.detach()
+        return loss + self.lpips_weight * lp
+
+
+class TokenizerObjective(ReconstructionObjective):
+    """The loss on a batch of uint8 frames ``(B, H, W, 3)``; see the module docstring."""
 
     def __init__(
         self,
@@ -62,28 +97,15 @@ class TokenizerObjective(Objective):
         lpips: torch.nn.Module | None = None,
         background: torch.Tensor | None = None,
     ) -> None:
-        super().__init__(model)
-        self.weights = (cfg.l1_weight, cfg.mse_weight, cfg.edge_weight)
-        self.foreground_weight = cfg.foreground_weight
+        super().__init__(model, cfg, lpips, background)
         self.kl_weight = cfg.model.kl_weight
-        self.lpips_weight = cfg.lpips_weight
-        self.lpips = lpips.eval().requires_grad_(False) if lpips is not None else None
-        self.register_buffer("background", background, persistent=False)
 
     def forward(self, batch: torch.Tensor, state: StepState):
-        x = batch.permute(0, 3, 1, 2).float().div_(255.0)  # (B, 3, H, W) in [0, 1]
+        x = self.images(batch)
         recon, mean, logvar = self.model(x)
-        l1, mse, edge = self.weights
+        rec = self.reconstruction(recon, x)
         with torch.autocast(x.device.type, enabled=False):
-            rec = reconstruction_loss(
-                recon, x, l1, mse, edge,
-                background=self.background, foreground_weight=self.foreground_weight,
-            )  # fmt: skip
             kl = kl_loss(mean, logvar)
         loss = rec + self.kl_weight * kl
         terms = {"rec": rec.detach(), "kl": kl.detach()}
-        if self.lpips is not None:
-            lp = self.lpips(recon.float() * 2 - 1, x * 2 - 1).mean().float()
-            loss = loss + self.lpips_weight * lp
-            terms["lpips"] = lp.detach()
-        return loss, terms
+        return self.with_lpips(loss, terms, recon, x), terms

@@ -26,9 +26,8 @@ import numpy as np
 import torch
 import torch.nn as nn
 
-from sampo.engine.objective import Objective
 from sampo.tokenizer.autoencoder import Tokenizer
-from sampo.tokenizer.losses import reconstruction_loss
+from sampo.tokenizer.objective import ReconstructionObjective
 from sampo.tokenizer.quantizer import MultiScaleQuantizer, Quantized
 from sampo.tokenizer.vq_config import VQTokenizerConfig
 
@@ -94,30 +93,19 @@ def build_tokenizer(cfg) -> Tokenizer:
     return VQTokenizer(cfg) if getattr(cfg, "kind", "continuous") == "vq" else Tokenizer(cfg)
 
 
-class VQObjective(Objective):
+class VQObjective(ReconstructionObjective):
     """The loss of a VQ tokenizer run on uint8 frames ``(B, H, W, 3)``: the continuous
     tokenizer's weighted L1 + MSE reconstruction (``TokenizerObjective``, without its KL term) +
     ``vq_weight`` * quantiser loss [+ ``lpips_weight`` * LPIPS], with the codebook statistics."""
 
-    frozen = ("lpips",)
-
     def __init__(self, model: VQTokenizer, cfg, lpips=None, background=None) -> None:
-        super().__init__(model)
-        self.weights = (cfg.l1_weight, cfg.mse_weight, cfg.edge_weight)
-        self.foreground_weight = cfg.foreground_weight
-        self.vq_weight, self.lpips_weight = cfg.vq_weight, cfg.lpips_weight
-        self.lpips = lpips.eval().requires_grad_(False) if lpips is not None else None
-        self.register_buffer("background", background, persistent=False)
+        super().__init__(model, cfg, lpips, background)
+        self.vq_weight = cfg.vq_weight
 
     def forward(self, batch: torch.Tensor, state):
-        x = batch.permute(0, 3, 1, 2).float().div_(255.0)
+        x = self.images(batch)
         recon, q = self.model(x)
-        l1, mse, edge = self.weights
-        with torch.autocast(x.device.type, enabled=False):
-            rec = reconstruction_loss(
-                recon, x, l1, mse, edge,
-                background=self.background, foreground_weight=self.foreground_weight,
-            )  # fmt: skip
+        rec = self.reconstruction(recon, x)
         loss = rec + self.vq_weight * q.loss
         terms = {
             "rec": rec.detach(),
@@ -127,11 +115,7 @@ class VQObjective(Objective):
             "vq_dead_codes": float(q.dead),
             "vq_restarted": float(q.restarted),
         }
-        if self.lpips is not None:
-            lp = self.lpips(recon.float() * 2 - 1, x * 2 - 1).mean().float()
-            loss = loss + self.lpips_weight * lp
-            terms["lpips"] = lp.detach()
-        return loss, terms
+        return self.with_lpips(loss, terms, recon, x), terms
 
 
 @torch.no_grad()
