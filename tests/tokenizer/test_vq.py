@@ -155,3 +155,18 @@ def test_train_tokenizer_vq_logs_codebook_usage_and_restarts(pusht_store, tmp_pa
     tok = Tokenizer.from_pretrained(out)
     assert isinstance(tok, VQTokenizer) and metrics["tokenizer_fingerprint"] == tok.fingerprint()
     assert metrics["psnr"] > 5
+    # rerunning finds the finished VQ run (read back as a VQ config), and a continuous
+    # tokenizer is refused in its directory
+    from sampo.tokenizer.train import train_tokenizer
+    from sampo.tokenizer.vq_config import load_tokenizer_config
+
+    over = ["model.codebook_size=64", "model.restart_every=5", *TINY_MODEL, "train.steps=20",
+            "train.batch_size=8", "train.eval_every=0", "train.precision=fp32", "stats_frames=64",
+            "train.num_threads=1", "train.tensorboard=false", "lpips_weight=0",
+            "train.log_every=5"]  # fmt: skip
+    vq_cfg = load_tokenizer_config(None, ["model.kind=vq", *over])
+    again = train_tokenizer(pusht_store.root, out, vq_cfg, progress=False)
+    assert again["tokenizer_fingerprint"] == metrics["tokenizer_fingerprint"]
+    with pytest.raises(ValueError, match="model.kind: the run in this directory is a vq"):
+        train_tokenizer(pusht_store.root, out, load_tokenizer_config(None, over[2:]),
+                        progress=False)  # fmt: skip

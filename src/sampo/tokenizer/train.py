@@ -97,9 +97,10 @@ def _flatten(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
     return out
 
 
-def _comparable(section: dict[str, Any]) -> dict[str, Any]:
-    """A stored or current tokenizer section, flattened, as it reads back from YAML."""
-    cfg = load_config(TokenizerTrainConfig, base=migrate_stored(section))
+def _comparable(section: dict[str, Any], cls: type = TokenizerTrainConfig) -> dict[str, Any]:
+    """A stored or current tokenizer section, flattened, as it reads back from YAML, read as
+    ``cls`` (the continuous tokenizer's config, or the VQ one's: ``model.kind=vq``)."""
+    cfg = load_config(cls, base=migrate_stored(section))
     return _flatten(yaml.safe_load(yaml.safe_dump(asdict(cfg))))
 
 
@@ -122,11 +123,19 @@ def _finished_run(out: Path, cfg: TokenizerTrainConfig, data_fp: str) -> dict[st
         raise ValueError(
             f"{out}: holds a run without a tokenizer config in {path.name}; choose another --out"
         )
+    model = stored["tokenizer"].get("model")
+    kind_before = (model.get("kind") if isinstance(model, dict) else None) or "continuous"
+    kind_now = getattr(cfg.model, "kind", "continuous")
+    if kind_before != kind_now:
+        raise ValueError(
+            f"{path}: tokenizer.model.kind: the run in this directory is a {kind_before} "
+            f"tokenizer, this one is {kind_now}; choose another --out"
+        )
     try:
-        before = _comparable(stored["tokenizer"])
+        before = _comparable(stored["tokenizer"], type(cfg))
     except ConfigError as exc:
         raise ValueError(f"{path}: section 'tokenizer' does not read as a config: {exc}") from None
-    now = _comparable(asdict(cfg))
+    now = _comparable(asdict(cfg), type(cfg))
     changed = [
         f"{k}: {before.get(k)!r} -> {now.get(k)!r}"
         for k in sorted(set(before) | set(now))
