@@ -20,6 +20,7 @@ process CPU time, with the load average beside them (the machine is shared).
     python benchmarks/rollout_speed.py --issue13 --threads 1       # the configuration of issue 13
     python benchmarks/rollout_speed.py                             # the pusht-quick preset
     python benchmarks/rollout_speed.py --quick                     # seconds: does it run?
+    python benchmarks/rollout_speed.py --model DIR --ode-steps 2,2,2,2  # a saved model, 2 steps
 
 Writes benchmarks/results/rollout_speed.json (``--out``) atomically.
 """
@@ -50,7 +51,13 @@ from sampo.core.config import load_config  # noqa: E402
 from sampo.core.io import atomic_write_json  # noqa: E402
 from sampo.tokenizer.autoencoder import Tokenizer  # noqa: E402
 from sampo.tokenizer.config import TokenizerConfig  # noqa: E402
-from sampo.world import WorldModel, WorldModelConfig, fast_bf16_available  # noqa: E402
+from sampo.world import (  # noqa: E402
+    WorldModel,
+    WorldModelConfig,
+    fast_bf16_available,
+    load_tokenizer,
+)
+from sampo.world.persist import apply_inference_overrides  # noqa: E402
 
 RESULTS = Path(__file__).parent / "results"
 PATHS = {
@@ -82,10 +89,15 @@ def main(argv: list[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--preset", default="pusht-quick", help="preset with a 'model' section")
     ap.add_argument("--issue13", action="store_true", help="the configuration of issue 13")
+    ap.add_argument("--model", metavar="DIR", help="a saved world model (its weights, config and "
+                    "tokenizer) instead of a preset")  # fmt: skip
+    ap.add_argument("--ode-steps", metavar="N,N,..", help="Euler steps per scale (default: the "
+                    "model's ode_steps)")  # fmt: skip
     ap.add_argument("--threads", type=int, default=1, help="torch CPU threads (OMP)")
     ap.add_argument("--dtypes", default="float32,bfloat16", help="comma list of float32, bfloat16")
     ap.add_argument("--paths", default="reference,fast,fused", help="inference paths to time")
     ap.add_argument("--compile", action="store_true", help="also time the compiled path")
+    ap.add_argument("--settings", default="video,mpc", help="comma list of video, mpc")
     ap.add_argument("--context", type=int, default=2, help="context frames")
     ap.add_argument("--horizon", type=int, default=8, help="steps of the batch-1 rollout")
     ap.add_argument("--candidates", type=int, default=200, help="MPC candidates per context")
@@ -105,10 +117,15 @@ def main(argv: list[str] | None = None) -> dict:
     if not dtypes or any(d not in ("float32", "bfloat16") for d in dtypes):
         ap.error(f"--dtypes: {args.dtypes!r} (a comma list of float32, bfloat16)")
     paths = [p.strip() for p in args.paths.split(",") if p.strip()]
+    settings_wanted = [s.strip() for s in args.settings.split(",") if s.strip()]
+    if not settings_wanted or any(s not in ("video", "mpc") for s in settings_wanted):
+        ap.error(f"--settings: {args.settings!r} (a comma list of video, mpc)")
     if args.compile:
         paths.append("compiled")
     if not paths or any(p not in PATHS for p in paths):
         ap.error(f"--paths: {args.paths!r} (a comma list of {', '.join(PATHS)})")
+    if args.model and args.issue13:
+        ap.error("--model and --issue13 exclude each other")
     name = "rollout_speed" + ("_issue13" if args.issue13 else "") + ("_quick" if args.quick else "")
     out_path = Path(args.out or RESULTS / f"{name}.json")
 
@@ -117,18 +134,28 @@ def main(argv: list[str] | None = None) -> dict:
     done = [] if args.fresh else resumable_rows(out_path, command)
     torch.set_num_threads(args.threads)
     malloc = False if args.no_malloc_tune else tune_malloc()
-    if args.issue13:
-        cfg = issue_config()
-    else:
-        cfg = load_config(WorldModelConfig, preset=args.preset, section="model")
     torch.manual_seed(args.seed)
-    model = WorldModel(cfg).eval()
-    tokenizer = Tokenizer(TokenizerConfig(latent_channels=cfg.latent_channels)).eval()
+    if args.model:
+        model = WorldModel.from_pretrained(args.model).eval()
+        tokenizer, cfg = load_tokenizer(args.model).eval(), model.cfg
+    else:
+        if args.issue13:
+            cfg = issue_config()
+        else:
+            cfg = load_config(WorldModelConfig, preset=args.preset, section="model")
+        model = WorldModel(cfg).eval()
+        tokenizer = Tokenizer(TokenizerConfig(latent_channels=cfg.latent_channels)).eval()
+    if args.ode_steps:
+        try:
+            apply_inference_overrides(model, [f"model.ode_steps=[{args.ode_steps}]"])
+        except ValueError as exc:
+            ap.error(f"--ode-steps: {exc}")
     if tuple(tokenizer.scales) != tuple(cfg.scales):
         raise SystemExit(f"tokenizer scales {tokenizer.scales} != model scales {cfg.scales}")
     flops = model_flops(model, tokenizer, args.context)
     peaks = {d: [matmul_peak(getattr(torch, d))] for d in ("float32", "bfloat16")}
-    print(f"{'issue 13 config' if args.issue13 else args.preset}, {args.threads} thread(s), "
+    label = "issue 13 config" if args.issue13 else (args.model or args.preset)
+    print(f"{label}, ode_steps {list(cfg.ode_steps)}, {args.threads} thread(s), "
           f"malloc tuned {malloc}, {flops['per_generated_frame'] / 1e9:.2f} GFLOP per generated "
           f"frame, load {load_average()}", flush=True)  # fmt: skip
 
@@ -137,6 +164,7 @@ def main(argv: list[str] | None = None) -> dict:
     frames = torch.randint(0, 256, (1, args.context, size, size, 3), dtype=torch.uint8, generator=g)
     ctx_act = torch.rand(1, args.context - 1, cfg.action_dim, generator=g) * 2 - 1
     settings = [("video", 1, args.horizon, True), ("mpc", args.candidates, args.mpc_horizon, False)]
+    settings = [x for x in settings if x[0] in settings_wanted]
     rows = list(done)
 
     def save(complete: bool, peak=None) -> dict:
@@ -148,7 +176,7 @@ def main(argv: list[str] | None = None) -> dict:
             "machine": machine(),
             "fast_bf16": fast_bf16_available(torch.device("cpu")),
             "malloc_tuned": malloc,
-            "config": "issue13" if args.issue13 else args.preset,
+            "config": "issue13" if args.issue13 else (args.model or args.preset),
             "model_parameters": sum(p.numel() for p in model.parameters()),
             "ode_steps": list(cfg.ode_steps),
             "ode_solver": cfg.ode_solver,

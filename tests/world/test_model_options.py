@@ -83,3 +83,26 @@ def test_coarse_noise_perturbs_only_the_condition_of_the_finer_scales():
     assert torch.equal(terms[0.0]["flow_s0"], terms[0.5]["flow_s0"])
     for s in (1, 2, 3):
         assert not torch.equal(terms[0.0][f"flow_s{s}"], terms[0.5][f"flow_s{s}"])
+
+
+def test_ode_steps_is_an_inference_override_of_a_trained_model():
+    """``sampo eval ... model.ode_steps=[1,1,1,1]``: fewer Euler steps per scale of Algorithm 2,
+    the weights untouched; the rollout is the one sampled with those steps given explicitly."""
+    from sampo.core.config import ConfigError
+    from sampo.world.persist import apply_inference_overrides
+
+    model = perturb(tiny_model(ode_steps=[3, 3, 2, 2])).eval()
+    lat, act = pyramid(1, 2, seed=9), actions(1, 4, seed=10)
+    own = _rollout(model, 0, lat, act)
+    ctx = [z[:, :2] for z in lat]
+    kw = dict(context_actions=act[:, :1], seed=0, decode=False)
+    given = model.rollout(ctx, act[:, 1:4], steps=[1, 1, 1, 1], **kw).latents
+    assert apply_inference_overrides(model, ["model.ode_steps=[1,1,1,1]"])
+    assert model.cfg.ode_steps == [1, 1, 1, 1]
+    fewer = _rollout(model, 0, lat, act)
+    assert all(torch.equal(x, y) for x, y in zip(fewer, given))
+    assert any((x - y).abs().max() > 1e-4 for x, y in zip(fewer, own))
+    for bad in ("model.ode_steps=[1,1]", "model.ode_steps=[0,1,1,1]"):
+        with pytest.raises(ConfigError, match="ode_steps"):
+            apply_inference_overrides(model, [bad])
+    assert model.cfg.ode_steps == [1, 1, 1, 1]  # a refused override changes nothing

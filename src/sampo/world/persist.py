@@ -125,9 +125,11 @@ def load_tokenizer(directory, device="cpu"):
     return tokenizer
 
 
-# What ``sampo eval ... model.KEY=VALUE`` may change on a trained model: sampling only.
+# What ``sampo eval ... model.KEY=VALUE`` may change on a trained model: sampling only
+# (``ode_steps``: the Euler steps per scale of Algorithm 2, e.g. ``model.ode_steps=[2,2,2,2]``).
 INFERENCE_KEYS = (
     "rectification", "rectification_strength", "rectification_flow", "sample_temperature", "top_k",
+    "ode_steps",
 )  # fmt: skip
 
 
