@@ -2,7 +2,8 @@
 weights, for the inference path of :mod:`sampo.world.sampler`.
 
 Its ``forward`` computes what :meth:`FlowRenderer.velocity` computes for one scale, in the same
-order and dtypes, from the per-scale plan (:meth:`FlowRenderer.prepare`) and one row of the
+order and dtypes (with ``fused``: the residual stream in bf16, see ``VelocityNet.stream``), from
+the per-scale plan (:meth:`FlowRenderer.prepare`) and one row of the
 sampler's flow-time table, with every matmul on a :class:`~sampo.world.packed.PackedLinear`.
 It is also the module that ``torch.compile`` compiles on the compiled path.
 """
@@ -55,6 +56,10 @@ class VelocityNet(nn.Module):
     def __init__(self, r, dtype: torch.dtype, fused: bool) -> None:
         super().__init__()
         self.dtype, self.fused, self.rope = dtype, fused, r.rope
+        # the residual stream, its norms, adaLN modulation and gates: float32 as the reference,
+        # or (fused, bf16 fast-math) in bf16, which drops the bf16 <-> float32 casts around
+        # every matmul (the rotary, the ACVF's RMS norm and the softmax stay in float32)
+        self.stream = dtype if self.fused else torch.float32
         self.x_proj = PackedLinear(r.x_proj, dtype)
         self.blocks = nn.ModuleList(HeldBlock(b, dtype) for b in r.blocks)
         self.ada_out, self.drift_head = (
@@ -67,9 +72,10 @@ class VelocityNet(nn.Module):
     def forward(self, x_tau, context, rot, table, preps, head_prep):
         """``(v, v_drift, Delta v_ctrl)`` of one scale, each ``(B, C, H, W)`` float32, as
         :meth:`FlowRenderer.velocity` (``None`` for the parts a mode lacks)."""
-        cd = self.dtype
+        cd, st = self.dtype, self.stream
         b, c, hh, ww = x_tau.shape
-        h = self.x_proj(cast(x_tau.flatten(2).transpose(1, 2).contiguous(), cd)) + context
+        h = self.x_proj(cast(x_tau.flatten(2).transpose(1, 2).contiguous(), cd))
+        h = h + context if st == torch.float32 else cast(h, st) + cast(context, st)
         for i, blk in enumerate(self.blocks):
             sh1, sc1, g1, sh2, sc2, g2 = table["blocks"][i]
             a = F.layer_norm(h, h.shape[-1:], eps=blk.eps1) * sc1 + sh1
@@ -81,7 +87,8 @@ class VelocityNet(nn.Module):
                 hid = F.gelu(blk.fc1(a), approximate="tanh")
             h = h + g2 * blk.fc2(hid)
             if blk.acvf is not None:
-                h = h + blk.acvf(h, preps[i], cd)
+                r = blk.acvf(h, preps[i], cd)
+                h = h + (r if st == torch.float32 else cast(r, st))
         shift, scale = table["head"]
         a = F.layer_norm(h, h.shape[-1:], eps=self.eps_out) * scale + shift
         drift = self.drift_head(cast(a, cd))
