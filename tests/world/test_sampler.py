@@ -173,17 +173,18 @@ def test_packed_linear_gives_the_bits_of_f_linear(dtype, bias):
     assert torch.equal(packed(x1), F.linear(x1.contiguous(), w, b))
 
 
-def test_fused_path_holds_the_residual_stream_in_bf16_within_the_bound():
-    """``fused`` keeps the renderer's residual stream in bf16 (the default path: float32, as the
-    reference); the rollout stays within the fused bound and is not the float32-stream one."""
+def test_a_bf16_residual_stream_stays_within_the_fused_bound():
+    """The renderer's residual stream is float32 on every path (as the reference); held in bf16
+    (``VelocityNet.stream``, what benchmarks/fused_stream.py measures) the fused rollout moves,
+    but within the fused bound."""
     model = _model()
     ref, fused = _rollouts(model, "bfloat16", fused=True)
     net = sampler_for(model, torch.bfloat16, fused=True).net
-    assert net.stream == torch.bfloat16
+    assert net.stream == torch.float32
     assert sampler_for(model, torch.bfloat16).net.stream == torch.float32
-    net.stream = torch.float32  # the float32 stream with the other fused kernels
-    _, fp32_stream = _rollouts(model, "bfloat16", fused=True)
     net.stream = torch.bfloat16
+    _, bf16_stream = _rollouts(model, "bfloat16", fused=True)
+    net.stream = torch.float32
     scale = max(float(x.abs().max()) for x in ref.latents)
-    assert _gap(ref, fused) < 0.05 * scale
-    assert not all(torch.equal(x, y) for x, y in zip(fused.latents, fp32_stream.latents))
+    assert _gap(ref, bf16_stream) < 0.05 * scale
+    assert not all(torch.equal(x, y) for x, y in zip(fused.latents, bf16_stream.latents))

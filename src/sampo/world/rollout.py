@@ -161,8 +161,7 @@ def rollout(
     the reference :meth:`WorldModel.sample_next`. On the fast path, ``compile`` runs the
     renderer's velocity network through ``torch.compile`` (one compilation per scale and batch
     size, so it pays off over many rollouts) and ``fused`` (bf16) fuses the MLP's GELU into its
-    matmul, uses the fused attention kernel, holds the renderer's residual stream in bf16 and
-    decodes in the inference dtype; both agree with
+    matmul, uses the fused attention kernel and decodes in the inference dtype; both agree with
     the reference to bf16 rounding, not bit for bit. The tokenizer needs
     ``encode(uint8 (N, H, W, 3)) -> f0`` and ``decode(f0 (N, C, h, w)) -> (N, 3, H, W)``.
     """

@@ -20,10 +20,9 @@ With bfloat16 the result is bit-identical to the reference path (the oneDNN kern
 same bits for any number of rows); with float32, MKL picks other kernels for a handful of rows
 (the batched time table), so the two agree to float32 rounding (the tests state the bounds).
 ``fused=True`` (bf16 only) also lets oneDNN apply the MLP's GELU on the matmul accumulator (one
-pass less, one rounding less), uses ``scaled_dot_product_attention`` where that kernel is the
-faster one on CPU (it keeps scores and weights in float32) and holds the residual stream, its
-layer norms and the adaLN modulation in bf16 instead of float32 (no casts around every matmul):
-close to, not bit-identical with, the reference (the tests state the bound).
+pass less, one rounding less) and uses ``scaled_dot_product_attention`` where that kernel is the
+faster one on CPU (it keeps scores and weights in float32): close to, not bit-identical with, the
+reference.
 The crossattn baseline falls back to the reference path (:func:`supports`).
 """
 

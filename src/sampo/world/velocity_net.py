@@ -2,8 +2,7 @@
 weights, for the inference path of :mod:`sampo.world.sampler`.
 
 Its ``forward`` computes what :meth:`FlowRenderer.velocity` computes for one scale, in the same
-order and dtypes (with ``fused``: the residual stream in bf16, see ``VelocityNet.stream``), from
-the per-scale plan (:meth:`FlowRenderer.prepare`) and one row of the
+order and dtypes, from the per-scale plan (:meth:`FlowRenderer.prepare`) and one row of the
 sampler's flow-time table, with every matmul on a :class:`~sampo.world.packed.PackedLinear`.
 It is also the module that ``torch.compile`` compiles on the compiled path.
 """
@@ -56,10 +55,10 @@ class VelocityNet(nn.Module):
     def __init__(self, r, dtype: torch.dtype, fused: bool) -> None:
         super().__init__()
         self.dtype, self.fused, self.rope = dtype, fused, r.rope
-        # the residual stream, its norms, adaLN modulation and gates: float32 as the reference,
-        # or (fused, bf16 fast-math) in bf16, which drops the bf16 <-> float32 casts around
-        # every matmul (the rotary, the ACVF's RMS norm and the softmax stay in float32)
-        self.stream = dtype if self.fused else torch.float32
+        # dtype of the residual stream, its norms, adaLN modulation and gates: float32 as the
+        # reference. bf16 (set by benchmarks/fused_stream.py) drops the casts around every matmul
+        # but gave no gain beyond the noise (docs/speed.md) for 3.5x the gap, so it is not used
+        self.stream = torch.float32
         self.x_proj = PackedLinear(r.x_proj, dtype)
         self.blocks = nn.ModuleList(HeldBlock(b, dtype) for b in r.blocks)
         self.ada_out, self.drift_head = (
