@@ -50,6 +50,12 @@ encode:
 #   (1529 steps) reached a test one-step PSNR of 30.66 dB, `sampo eval` CF Acc 87.5 % and AA_cos
 #   0.44 (256 pairs); the quickstart model without them (2 threads, 2118 steps) 30.49 dB,
 #   83.2 % and 0.37 under the same evaluation.
+# - flow_motion_weight: 8 (ours, sampo/world/motion_weight.py): L_Flow weighs each latent cell by
+#   how much it really changes, so the few cells of the agent and the T block are not drowned by
+#   the static background. Controlled on the same data, tokenizer and seed, 1,000 steps each
+#   (docs/results.md, "Levers retrained"): the T block's 8-step displacement gain 0.14 -> 0.76,
+#   the agent's 0.15 -> 0.59, the latent action gain 0.15 -> 0.22, CF Acc 83.6 -> 84.4 %, FVD
+#   590 -> 452, at -0.9 dB PSNR and AA_cos 0.34 -> 0.32.
 model:
   action_mode: acvf
   planner: multi
@@ -69,6 +75,7 @@ model:
   flow_target: latent
   flow_weights: [0.5, 0.5, 1.0, 2.0]
   coarse_noise: 0.3
+  flow_motion_weight: 8.0
   ode_solver: euler
   ode_steps: [8, 8, 6, 6]
   sample_temperature: 0.0
