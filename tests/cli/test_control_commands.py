@@ -112,4 +112,6 @@ def test_bad_inputs_give_one_line_errors(pusht, tmp_path, capsys):
     assert "planner.samples" in err("plan", str(run), "--out", out, "--samples", "0")
     headless = tmp_path / "headless"
     task_model("reward_head=false").save_pretrained(headless, tokenizer=tiny_tokenizer())
-    assert "reward head" in err("simulate", str(headless), "--data", str(store), "--out", out)
+    msg = err("simulate", str(headless), "--data", str(store), "--out", out,
+              "--imagined-score", "reward")  # fmt: skip
+    assert "reward head" in msg and "model.reward_head=true" in msg

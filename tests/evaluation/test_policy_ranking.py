@@ -53,3 +53,32 @@ def test_hold_sends_no_op_commands_inside_the_model(store, tmp_path, monkeypatch
     assert all(r.frames.shape == (7, 64, 64, 3) for r in imag)
     for r in imag:
         assert 0.0 <= r.final_coverage <= 0.95
+
+
+def test_detector_score_reads_the_coverage_of_the_last_imagined_frame(store, tmp_path):
+    """``imagined_score=detector`` on a model that has a reward head: each imagined episode's
+    final coverage is gym-pusht's coverage of the block the detector finds in its last frame,
+    success is that coverage above the threshold, and the head's return is still kept;
+    ``auto`` picks the reward head on this model."""
+    from sampo.control.frame_coverage import FrameCoverage
+
+    world = open_pusht_world(save_pusht_checkpoint(tmp_path / "m"), store)
+    cfg = pr.RankingConfig(policies=["hold", "random"], episodes=2, steps=3, chunk=2, batch=2)
+    assert pr.score_kind(world, cfg) == "reward"
+    cfg.imagined_score = "detector"
+    assert pr.score_kind(world, cfg) == "detector"
+    _, contexts, agents = pr.real_runs(world, "random", cfg)
+    imag = pr.imagined_runs(world, "random", cfg, contexts, agents)
+    scorer = FrameCoverage()
+    for r in imag:
+        cov, found = scorer(r.frames[-1])
+        assert r.block_found == bool(found)
+        assert r.final_coverage == pytest.approx(float(cov))
+        assert r.success == (r.final_coverage > scorer.threshold)
+        assert r.ret is not None
+    scorer.close()
+    summary = pr.summarize(imag)
+    assert summary["block_not_found"] == sum(not r.block_found for r in imag)
+    cfg.imagined_score = "nonsense"
+    with pytest.raises(pr.ConfigError, match="imagined_score"):
+        cfg.validate()

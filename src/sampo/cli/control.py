@@ -49,7 +49,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "Run camera-only PushT policies for N episodes from the same initial states in the "
             "real gym-pusht and inside the world model (same context frames, at the store's "
             "frame size) and compare: real and imagined final coverage and success per policy, "
-            "|delta|, Spearman and Kendall. Writes OUT/ranking.json, OUT/ranking.md, "
+            "|delta|, Spearman and Kendall. The imagined coverage comes from the reward head or, "
+            "for a model without one (the conference model SAMPO), from the detector on the last "
+            "imagined frame (--imagined-score). Writes OUT/ranking.json, OUT/ranking.md, "
             "OUT/ranking_scatter.png and OUT/videos/*.mp4 (real | imagined). Resumable."
         ),
     )
@@ -72,6 +74,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--agent-source", choices=("auto", "head", "detector"), default="auto",
         help="agent position inside the model: the proprioception head (auto: if the model has "
         "one; the policies then also get agent_pos) or the detector on the decoded frame",
+    )  # fmt: skip
+    p.add_argument(
+        "--imagined-score", choices=("auto", "reward", "detector"), default="auto",
+        help="imagined final coverage and success from the reward head, or gym-pusht's coverage "
+        "of the block pose the colour detector finds in the last imagined frame (auto: the "
+        "reward head if the model has one, else the detector, e.g. for model.family=sampo)",
     )  # fmt: skip
     p.set_defaults(func=cmd_simulate)
 
@@ -128,7 +136,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     cfg = RankingConfig(episodes=args.episodes, steps=args.steps,
                         chunk=args.chunk, seed=args.seed, context=args.context,
                         ode_steps=args.ode_steps, batch=args.batch, videos=args.videos,
-                        agent_source=args.agent_source)  # fmt: skip
+                        agent_source=args.agent_source,
+                        imagined_score=args.imagined_score)  # fmt: skip
     if args.policies:
         cfg.policies = list(args.policies)
     r = simulate(args.checkpoint, args.data, args.out, cfg, progress=not args.quiet)
@@ -141,6 +150,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         f"spearman {fmt(r['spearman'])}  kendall {fmt(r['kendall'])}  mean |delta| "
         f"{r['mean_abs_delta']:.1f}  max |delta| {r['max_abs_delta']:.1f} coverage points"
     )
+    print(f"imagined score: {r['imagined_score']}")
     print(f"wrote {args.out}/ranking.json, ranking.md, ranking_scatter.png, videos/")
     return 0
 

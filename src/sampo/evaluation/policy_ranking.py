@@ -20,12 +20,12 @@ compared per policy and as rankings (:mod:`sampo.metrics.ranking`).
   agent in the current imagined frame: the proprioception head's output of the previous step
   (the given position at the start), or, without that head, the colour detector on the decoded
   frame (the last found position when the agent is lost).
-- Scores: the real final coverage is the simulator's; the imagined one is ``0.95 x clip(r, 0,
-  1)`` of the reward head's last reward (gym-pusht's reward is ``clip(coverage / 0.95, 0, 1)``,
-  which this inverts below success). An episode ends at success: in the real run when the
-  coverage passes 0.95, in the model when the success head's probability reaches 0.5 (without a
-  success head: when the reward head reaches 1). Success rate and the sum of rewards are kept
-  too.
+- Scores: the real final coverage is the simulator's; the imagined one comes from the reward
+  head or from the detector on the last imagined frame (``imagined_score``:
+  :mod:`sampo.evaluation.imagined_score`; ``auto``: the reward head where the model has one, so
+  a model without task heads, the conference model SAMPO, is scored by the detector). An
+  episode ends at success: in the real run when the coverage passes 0.95, in the model by the
+  same score. Success rate and the sum of rewards (null without a reward head) are kept too.
 - The imagined episodes of a policy run as one ``WorldModelVectorEnv`` batch (``batch``
   environments in one renderer pass); an environment that ended is still stepped, its record
   frozen.
@@ -53,10 +53,10 @@ from sampo.control.vector_env import WorldModelVectorEnv
 from sampo.core.config import ConfigError
 from sampo.core.io import atomic_write_json, read_json
 from sampo.data.pusht_detect import detect
+from sampo.evaluation.imagined_score import IMAGINED_SCORES, NO_RETURN, ImaginedScore, resolve_score
 from sampo.evaluation.pusht_world import PushTWorld
 
 AGENT_SOURCES = ("auto", "head", "detector")
-SUCCESS_COVERAGE = 0.95  # gym-pusht's success threshold, and the reward's saturation point
 
 
 @dataclass
@@ -71,6 +71,7 @@ class RankingConfig:
     batch: int = 10  # imagined episodes per batched vector env
     videos: int = 1  # episodes per policy written as side-by-side videos
     agent_source: str = "auto"  # the agent position inside the model: auto | head | detector
+    imagined_score: str = "auto"  # the imagined coverage from: auto | reward | detector
 
     def validate(self) -> None:
         for key in ("episodes", "steps", "chunk", "context", "batch"):
@@ -82,6 +83,11 @@ class RankingConfig:
             raise ConfigError(
                 f"simulate.agent_source: must be one of {'|'.join(AGENT_SOURCES)}, "
                 f"got {self.agent_source!r}"
+            )
+        if self.imagined_score not in IMAGINED_SCORES:
+            raise ConfigError(
+                f"simulate.imagined_score: must be one of {'|'.join(IMAGINED_SCORES)}, "
+                f"got {self.imagined_score!r}"
             )
         bad = [p for p in self.policies if p not in CAMERA_POLICIES]
         if bad:
@@ -96,25 +102,39 @@ class Run:
 
     final_coverage: float
     success: bool
-    ret: float
+    ret: float | None  # None: no reward head inside the model
     steps: int
     frames: np.ndarray | None = None  # (Tc + steps, H, W, 3) from the first context frame
+    block_found: bool | None = None  # detector score: the block found in the last frame
 
     def scalars(self) -> dict[str, Any]:
-        return {"final_coverage": self.final_coverage, "success": self.success,
-                "return": self.ret, "steps": self.steps}  # fmt: skip
+        out = {"final_coverage": self.final_coverage, "success": self.success,
+               "return": self.ret, "steps": self.steps}  # fmt: skip
+        if self.block_found is not None:
+            out["block_found"] = self.block_found
+        return out
 
 
 def summarize(runs: list[Run]) -> dict[str, Any]:
     fc = np.array([r.final_coverage for r in runs])
-    return {
+    rets = [r.ret for r in runs]
+    out = {
         "final_coverage": float(fc.mean()),
         "final_coverage_std": float(fc.std()),
         "success": float(np.mean([r.success for r in runs])),
-        "return": float(np.mean([r.ret for r in runs])),
+        "return": None if None in rets else float(np.mean(rets)),
         "steps": float(np.mean([r.steps for r in runs])),
         "per_episode_final_coverage": [round(float(x), 4) for x in fc],
     }
+    if any(r.block_found is not None for r in runs):
+        out["block_not_found"] = sum(r.block_found is False for r in runs)
+    return out
+
+
+def score_kind(world: PushTWorld, cfg: RankingConfig) -> str:
+    """``reward`` or ``detector`` (:func:`sampo.evaluation.imagined_score.resolve_score`)."""
+    return resolve_score(cfg.imagined_score, world.heads, world.no_head("reward"),
+                         str(world.checkpoint))  # fmt: skip
 
 
 def uses_head(world: PushTWorld, cfg: RankingConfig) -> bool:
@@ -130,7 +150,7 @@ def uses_head(world: PushTWorld, cfg: RankingConfig) -> bool:
 
 def fingerprint(world: PushTWorld, cfg: RankingConfig, name: str) -> str:
     keys = {**asdict(cfg), "policies": [name], "checkpoint": str(world.checkpoint.resolve()),
-            "data": str(world.data.resolve())}  # fmt: skip
+            "data": str(world.data.resolve()), "score": score_kind(world, cfg)}  # fmt: skip
     return hashlib.sha256(json.dumps(keys, sort_keys=True).encode()).hexdigest()[:16]
 
 
@@ -186,6 +206,7 @@ def _imagine(world: PushTWorld, name, cfg: RankingConfig, idx, contexts, agents,
     rewards = [[] for _ in idx]
     done = np.zeros(n, bool)
     success = np.zeros(n, bool)
+    score = ImaginedScore(score_kind(world, cfg), n, heads["success"])
     t = 0
     while t < cfg.steps and not done.all():
         plans = np.stack([
@@ -197,12 +218,12 @@ def _imagine(world: PushTWorld, name, cfg: RankingConfig, idx, contexts, agents,
             obs, r, _, _, info = vec.step(cmd)
             t += 1
             pixels = obs["pixels"] if head else obs
+            det = detect(pixels) if not head or score.needs_detection else None
             if head:
                 agent = np.array(obs["agent_pos"], np.float64)
             else:
-                found = detect(pixels).agent
-                agent = np.where(np.isfinite(found), found, agent)
-            hit = (np.asarray(info["success_prob"]) >= 0.5) if heads["success"] else r >= 1.0
+                agent = np.where(np.isfinite(det.agent), det.agent, agent)
+            hit = score.step(r, info, det, ~done)
             for j in np.flatnonzero(~done):
                 rewards[j].append(float(r[j]))
                 frames[j].append(pixels[j].copy())
@@ -213,12 +234,12 @@ def _imagine(world: PushTWorld, name, cfg: RankingConfig, idx, contexts, agents,
             if done.all():
                 break
     vec.close()
+    score.close()
     runs = []
     for j in range(n):
-        last = rewards[j][-1] if rewards[j] else 0.0
-        cov = SUCCESS_COVERAGE * float(np.clip(last, 0.0, 1.0))
-        runs.append(Run(cov, bool(success[j]), float(np.sum(rewards[j])), len(rewards[j]),
-                        np.stack(frames[j])))  # fmt: skip
+        ret = float(np.sum(rewards[j])) if heads["reward"] else None
+        runs.append(Run(score.final_coverage(j), bool(success[j]), ret, len(rewards[j]),
+                        np.stack(frames[j]), score.block_found(j)))  # fmt: skip
     return runs
 
 
@@ -272,11 +293,7 @@ def simulate(
     cfg = cfg or RankingConfig()
     cfg.validate()
     world = open_pusht_world(checkpoint, data)
-    if not world.heads["reward"]:
-        raise ValueError(
-            f"{checkpoint}: simulate needs a reward head ({world.no_head('reward')}): the "
-            "imagined coverage is read from it"
-        )
+    kind = score_kind(world, cfg)
     out = Path(out)
     parts = out / "parts"
     parts.mkdir(parents=True, exist_ok=True)
@@ -308,12 +325,17 @@ def simulate(
                 "imagined": recs[n]["imagined"],
                 "abs_delta": cov["abs_delta"][n],
                 "success_abs_delta": suc["abs_delta"][n],
+                "block_not_found": recs[n]["imagined"].get("block_not_found"),
                 "videos": recs[n].get("videos", []),
                 "seconds": recs[n]["seconds"],
             }
             for n in names
         },
         "settings": asdict(cfg),
+        "imagined_score": kind,
+        "notes": {}
+        if world.heads["reward"]
+        else {"imagined.return": NO_RETURN.format(why=world.no_head("reward"))},
         "heads": world.heads,
         "agent_position_inside_model": "proprio head" if uses_head(world, cfg) else "detector",
         "checkpoint": str(world.checkpoint),

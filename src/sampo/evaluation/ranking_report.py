@@ -3,9 +3,12 @@
 - ``OUT/ranking.json``: ``spearman``, ``kendall``, ``mean_abs_delta``, ``max_abs_delta`` (final
   coverage, in coverage points), ``policies``: name -> ``{real, imagined}`` summaries (final
   coverage mean / std, success rate, return, steps, per-episode final coverage), the same
-  agreement on success rates under ``success``, the settings; NaN (an undefined correlation,
-  e.g. every real score tied) is written as null;
-- ``OUT/ranking.md``: the table;
+  agreement on success rates under ``success``, the settings, ``imagined_score`` (``reward`` or
+  ``detector``: where the imagined coverage came from; with ``detector`` each policy has
+  ``block_not_found``, the imagined episodes whose last frame lost the block) and ``notes``
+  (why a null field is null); NaN (an undefined correlation, e.g. every real score tied) is
+  written as null;
+- ``OUT/ranking.md``: the table, naming the imagined score;
 - ``OUT/ranking_scatter.png``: imagined against real final coverage, one point per policy;
 - ``OUT/videos/<policy>_<i>.mp4``: the real episode (left) beside the imagined one (right) from
   the same context frames (Fig. 6), upscaled 4x (nearest) for viewing.
@@ -62,19 +65,29 @@ def _fmt(x, digits: int = 3) -> str:
     )
 
 
+SCORE_TEXT = {
+    "reward": "the reward head's last reward",
+    "detector": "gym-pusht's coverage of the block pose the colour detector finds in the last "
+    "imagined frame",
+}
+
+
 def markdown(result: dict[str, Any]) -> str:
     s = result["settings"]
+    kind = result.get("imagined_score", "reward")
+    det = kind == "detector"
     lines = [
         "# Policy ranking: real gym-pusht vs the world model",
         "",
         f"{s['episodes']} episodes per policy from the same initial states, at most {s['steps']} "
         f"steps, chunks of {s['chunk']}, {s['context']} context frames, "
         f"{result['image_size']} px; agent position inside the model from the "
-        f"{result['agent_position_inside_model']}.",
+        f"{result['agent_position_inside_model']}. Imagined score: {kind} "
+        f"({SCORE_TEXT.get(kind, kind)}).",
         "",
         "| policy | real final coverage | imagined final coverage | abs delta (points) "
-        "| real success | imagined success |",
-        "|---|---|---|---|---|---|",
+        "| real success | imagined success |" + (" block not found |" if det else ""),
+        "|---|---|---|---|---|---|" + ("---|" if det else ""),
     ]
     for name, p in result["policies"].items():
         r, m = p["real"], p["imagined"]
@@ -82,6 +95,7 @@ def markdown(result: dict[str, Any]) -> str:
             f"| {name} | {_fmt(r['final_coverage'])} +- {_fmt(r['final_coverage_std'])} "
             f"| {_fmt(m['final_coverage'])} +- {_fmt(m['final_coverage_std'])} "
             f"| {_fmt(p['abs_delta'], 1)} | {_fmt(r['success'], 2)} | {_fmt(m['success'], 2)} |"
+            + (f" {p.get('block_not_found')} of {s['episodes']} |" if det else "")
         )
     lines += [
         "",
@@ -93,6 +107,8 @@ def markdown(result: dict[str, Any]) -> str:
         f"{_fmt(result['success']['mean_abs_delta'], 1)} points.",
         "",
     ]
+    for key, why in (result.get("notes") or {}).items():
+        lines += [f"{key}: null, {why}.", ""]
     return "\n".join(lines)
 
 
