@@ -55,6 +55,7 @@ from sampo.core.io import atomic_write_json, read_json
 from sampo.data.pusht_detect import detect
 from sampo.evaluation.imagined_score import IMAGINED_SCORES, NO_RETURN, ImaginedScore, resolve_score
 from sampo.evaluation.pusht_world import PushTWorld
+from sampo.evaluation.ranking_report import Run, summarize, write_report, write_videos
 
 AGENT_SOURCES = ("auto", "head", "detector")
 
@@ -94,41 +95,6 @@ class RankingConfig:
             raise ConfigError(
                 f"simulate.policies: unknown {bad}; choose from {', '.join(CAMERA_POLICIES)}"
             )
-
-
-@dataclass
-class Run:
-    """One episode's record (real or imagined)."""
-
-    final_coverage: float
-    success: bool
-    ret: float | None  # None: no reward head inside the model
-    steps: int
-    frames: np.ndarray | None = None  # (Tc + steps, H, W, 3) from the first context frame
-    block_found: bool | None = None  # detector score: the block found in the last frame
-
-    def scalars(self) -> dict[str, Any]:
-        out = {"final_coverage": self.final_coverage, "success": self.success,
-               "return": self.ret, "steps": self.steps}  # fmt: skip
-        if self.block_found is not None:
-            out["block_found"] = self.block_found
-        return out
-
-
-def summarize(runs: list[Run]) -> dict[str, Any]:
-    fc = np.array([r.final_coverage for r in runs])
-    rets = [r.ret for r in runs]
-    out = {
-        "final_coverage": float(fc.mean()),
-        "final_coverage_std": float(fc.std()),
-        "success": float(np.mean([r.success for r in runs])),
-        "return": None if None in rets else float(np.mean(rets)),
-        "steps": float(np.mean([r.steps for r in runs])),
-        "per_episode_final_coverage": [round(float(x), 4) for x in fc],
-    }
-    if any(r.block_found is not None for r in runs):
-        out["block_not_found"] = sum(r.block_found is False for r in runs)
-    return out
 
 
 def score_kind(world: PushTWorld, cfg: RankingConfig) -> str:
@@ -269,8 +235,6 @@ def run_policy(world: PushTWorld, name: str, cfg: RankingConfig, parts: Path,
         "episodes": [{"real": a.scalars(), "imagined": b.scalars()} for a, b in zip(real, imag)],
         "seconds": {"real": round(t1 - t0, 2), "imagined": round(time.time() - t1, 2)},
     }
-    from sampo.evaluation.ranking_report import write_videos
-
     rec["videos"] = write_videos(parts.parent / "videos", name, real, imag, cfg.videos,
                                  float(world.store.meta.fps or 10.0))  # fmt: skip
     atomic_write_json(part, rec)
@@ -287,7 +251,6 @@ def simulate(
     """The whole comparison (module doc): writes ``OUT/ranking.json``, ``OUT/ranking.md``, the
     scatter plot and the videos; returns the ranking record."""
     from sampo.evaluation.pusht_world import open_pusht_world
-    from sampo.evaluation.ranking_report import write_report
     from sampo.metrics.ranking import ranking_agreement
 
     cfg = cfg or RankingConfig()

@@ -1,4 +1,6 @@
-"""The outputs of ``sampo simulate`` (:mod:`sampo.evaluation.policy_ranking`):
+"""The records and outputs of ``sampo simulate`` (:mod:`sampo.evaluation.policy_ranking`):
+
+- :class:`Run`, one episode's record (real or imagined), and :func:`summarize` over episodes;
 
 - ``OUT/ranking.json``: ``spearman``, ``kendall``, ``mean_abs_delta``, ``max_abs_delta`` (final
   coverage, in coverage points), ``policies``: name -> ``{real, imagined}`` summaries (final
@@ -17,6 +19,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -26,6 +29,41 @@ from sampo.core.io import atomic_write_json, atomic_write_text
 from sampo.core.media import save_video
 
 VIDEO_ZOOM = 4
+
+
+@dataclass
+class Run:
+    """One episode's record (real or imagined)."""
+
+    final_coverage: float
+    success: bool
+    ret: float | None  # None: no reward head inside the model
+    steps: int
+    frames: np.ndarray | None = None  # (Tc + steps, H, W, 3) from the first context frame
+    block_found: bool | None = None  # detector score: the block found in the last frame
+
+    def scalars(self) -> dict[str, Any]:
+        out = {"final_coverage": self.final_coverage, "success": self.success,
+               "return": self.ret, "steps": self.steps}  # fmt: skip
+        if self.block_found is not None:
+            out["block_found"] = self.block_found
+        return out
+
+
+def summarize(runs: list[Run]) -> dict[str, Any]:
+    fc = np.array([r.final_coverage for r in runs])
+    rets = [r.ret for r in runs]
+    out = {
+        "final_coverage": float(fc.mean()),
+        "final_coverage_std": float(fc.std()),
+        "success": float(np.mean([r.success for r in runs])),
+        "return": None if None in rets else float(np.mean(rets)),
+        "steps": float(np.mean([r.steps for r in runs])),
+        "per_episode_final_coverage": [round(float(x), 4) for x in fc],
+    }
+    if any(r.block_found is not None for r in runs):
+        out["block_not_found"] = sum(r.block_found is False for r in runs)
+    return out
 
 
 def _clean(x: Any) -> Any:
