@@ -35,7 +35,7 @@ import torch
 import torch.nn.functional as F
 
 from sampo.world.velocity_net import VelocityNet
-from sampo.world.world_model import NextFrame
+from sampo.world.world_model import NextFrame, initial_noise
 
 
 def supports(model) -> bool:
@@ -147,13 +147,8 @@ class FastSampler:
         model, cfg = self.model, self.model.cfg
         b, dev = states[0].shape[0], states[0].device
         out, drift, control = [], [], []
-        for s, side in enumerate(cfg.scales):
-            if noise is not None:
-                x0 = noise[s].to(dev, torch.float32)
-            else:
-                x0 = torch.randn((b, cfg.latent_channels, side, side), generator=generator).to(dev)
-            if cfg.sample_temperature != 1.0:
-                x0 = cfg.sample_temperature * x0
+        for s in range(len(cfg.scales)):
+            x0 = initial_noise(cfg, s, b, dev, noise, generator)
             n = steps[s] if isinstance(steps, list) else steps
             x1, d, c = self._solve(x0, s, out, history[s], states[s], action, n, solver)
             out.append(model.from_flow(x1, history[s]))

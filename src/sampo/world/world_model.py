@@ -33,6 +33,17 @@ class NextFrame:
     control: list[torch.Tensor] | None
 
 
+def initial_noise(cfg, s: int, b: int, dev, noise=None, generator=None) -> torch.Tensor:
+    """x_0 of scale ``s`` for ``b`` frames: ``noise[s]`` when given, else drawn from ``generator``;
+    scaled by ``sample_temperature`` (x_0 ~ N(0, T^2 I))."""
+    if noise is not None:
+        x0 = noise[s].to(dev, torch.float32)
+    else:
+        side = cfg.scales[s]
+        x0 = torch.randn((b, cfg.latent_channels, side, side), generator=generator).to(dev)
+    return cfg.sample_temperature * x0 if cfg.sample_temperature != 1.0 else x0
+
+
 class WorldModel(nn.Module):
     def __init__(self, cfg: WorldModelConfig) -> None:
         super().__init__()
@@ -201,14 +212,8 @@ class WorldModel(nn.Module):
         cfg = self.cfg
         b, dev = states[0].shape[0], states[0].device
         out, drift, control = [], [], []
-        for s, side in enumerate(cfg.scales):
-            if noise is not None:
-                x0 = noise[s].to(dev, torch.float32)
-            else:
-                shape = (b, cfg.latent_channels, side, side)
-                x0 = torch.randn(shape, generator=generator).to(dev)
-            if cfg.sample_temperature != 1.0:
-                x0 = cfg.sample_temperature * x0
+        for s in range(len(cfg.scales)):
+            x0 = initial_noise(cfg, s, b, dev, noise, generator)
             n = steps[s] if isinstance(steps, list) else steps
             g = None if guide is None else guide[s]
             res = self.sample_scale(x0, s, out, history[s], states[s], action, n, solver, g)
