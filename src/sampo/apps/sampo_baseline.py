@@ -47,12 +47,12 @@ def tokenizer_budget(tokenizer_run: str | Path) -> list[str]:
         train = tok  # a run of an older sampo: the budget keys sat in the tokenizer section
     if not isinstance(train, dict):
         raise ValueError(f"{path}: no tokenizer.train section")
-    out = []
+    budget = {}
     for key in BUDGET_KEYS:
         value = train.get(key)
         if not isinstance(value, (int, float)) or isinstance(value, bool) or value < 0:
             raise ValueError(f"{path}: tokenizer.train.{key} must be a number >= 0, got {value!r}")
-        out.append(f"train.{key}={value}")
+        budget[key] = value
     # A run that its wall clock stopped early (metrics.json: time_budget_bound) took fewer steps
     # than planned; the VQ tokenizer then gets those same optimiser steps without a clock, so
     # the two tokenizers have the same budget in steps whatever the load of the machine
@@ -61,8 +61,8 @@ def tokenizer_budget(tokenizer_run: str | Path) -> list[str]:
         metrics = read_json(done, "tokenizer metrics")
         steps = metrics.get("steps")
         if metrics.get("time_budget_bound") and isinstance(steps, int) and steps > 0:
-            out[0], out[2] = f"train.steps={steps}", "train.time_budget_minutes=0"
-    return out
+            budget.update(steps=steps, time_budget_minutes=0)
+    return [f"train.{key}={value}" for key, value in budget.items()]
 
 
 def train_vq_tokenizer(

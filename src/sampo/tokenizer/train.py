@@ -51,6 +51,7 @@ from sampo.tokenizer.config import TokenizerTrainConfig, migrate_stored
 from sampo.tokenizer.objective import TokenizerObjective, lpips_network, training_background
 from sampo.tokenizer.run_data import FrameDataset, RunData, evaluate, measure_latent_stats
 from sampo.tokenizer.vq import VQObjective, VQTokenizer, build_tokenizer, codebook_report
+from sampo.tokenizer.vq_config import model_kind
 
 TOKENIZER_DIR = "tokenizer"
 # Settings of one invocation, not of the run: a resume may change them.
@@ -123,8 +124,7 @@ def _finished_run(out: Path, cfg: TokenizerTrainConfig, data_fp: str) -> dict[st
         raise ValueError(
             f"{out}: holds a run without a tokenizer config in {path.name}; choose another --out"
         )
-    model = stored["tokenizer"].get("model")
-    kind_before = (model.get("kind") if isinstance(model, dict) else None) or "continuous"
+    kind_before = model_kind(stored["tokenizer"]) or "continuous"
     kind_now = getattr(cfg.model, "kind", "continuous")
     if kind_before != kind_now:
         raise ValueError(

@@ -57,7 +57,9 @@ class VQTokenizerTrainConfig(TokenizerTrainConfig):
             raise ConfigError(f"tokenizer.vq_weight: must be >= 0, got {self.vq_weight}")
 
 
-def _kind(raw: dict[str, Any], overrides: list[str]) -> str | None:
+def model_kind(raw: dict[str, Any], overrides: list[str] = ()) -> str | None:
+    """``model.kind`` of a raw tokenizer section (a preset's or a run's stored one), the last
+    ``model.kind=...`` override winning; None when neither names it (the continuous default)."""
     model = raw.get("model")
     kind = model.get("kind") if isinstance(model, dict) else None
     for item in overrides:
@@ -76,7 +78,7 @@ def load_tokenizer_config(
     load_tokenizer_config` (the preset's ``tokenizer`` section, then the overrides)."""
     overrides = list(overrides or [])
     raw = read_preset(preset, section="tokenizer") if preset else {}
-    kind = _kind(raw, overrides)
+    kind = model_kind(raw, overrides)
     if kind is not None and kind not in KINDS:
         raise ConfigError(f"tokenizer.model.kind: must be one of {'|'.join(KINDS)}, got {kind!r}")
     if kind == "vq":
