@@ -24,6 +24,7 @@ CONFIGS = {
     "concat_scale_index": dict(action_mode="concat", rope="scale_index", planner="single"),
     "acvf_head_only": dict(acvf_in_blocks=False, sample_temperature=0.5),
     "action_free": dict(action_conditioned=False),
+    "fourier_abs_pos": dict(action_fourier=3, renderer_abs_pos=True),
 }
 
 

@@ -23,19 +23,23 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from sampo.world.action_features import fourier_action, fourier_width
 from sampo.world.layers import RMSNorm
 
 
 class ActionEncoder(nn.Module):
-    """``psi``: centred action ``ā (B, A) -> (B, E)`` with ``psi(0) = 0`` (no biases, SiLU)."""
+    """``psi``: centred action ``ā (B, A) -> (B, E)`` with ``psi(0) = 0`` (no biases, SiLU).
+    ``fourier > 0`` first maps ``ā`` to its Fourier features (ours; zero at ``ā = 0``,
+    :mod:`sampo.world.action_features`)."""
 
-    def __init__(self, action_dim: int, dim: int) -> None:
+    def __init__(self, action_dim: int, dim: int, fourier: int = 0) -> None:
         super().__init__()
-        self.fc1 = nn.Linear(action_dim, dim, bias=False)
+        self.fourier = fourier
+        self.fc1 = nn.Linear(fourier_width(action_dim, fourier), dim, bias=False)
         self.fc2 = nn.Linear(dim, dim, bias=False)
 
     def forward(self, a: torch.Tensor) -> torch.Tensor:
-        return self.fc2(F.silu(self.fc1(a)))
+        return self.fc2(F.silu(self.fc1(fourier_action(a, self.fourier))))
 
 
 @dataclass

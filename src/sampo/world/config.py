@@ -57,6 +57,11 @@ class WorldModelConfig:
     mlp_ratio: float = 2.0
     # ---- ACVF (eq. 13-15)
     action_embed_dim: int = 64  # width of psi(a)
+    # Ours (sampo.world.action_features; 0/false = the paper's network): psi reads K octaves of
+    # Fourier features of ā (still psi(0) = 0), and the renderer's tokens get their absolute
+    # cell position, so the control atom of eq. (14) can put an effect where the action points.
+    action_fourier: int = 0
+    renderer_abs_pos: bool = False
     gamma_max: float = 1.0  # bound of the channel gain g
     acvf_in_blocks: bool = True  # ACVF residual in every renderer block (and always in the head)
     acvf_basis_init: float = 0.02  # std of the small random scale basis B_s
@@ -204,6 +209,7 @@ class WorldModelConfig:
         need(all(0 <= s < n for s in self.cf_scales), "cf_scales", f"indices must be in [0, {n})")
         need(self.coarse_noise >= 0, "coarse_noise", "must be >= 0")
         need(self.flow_motion_weight >= 0, "flow_motion_weight", "must be >= 0")
+        need(0 <= self.action_fourier <= 12, "action_fourier", "must be in [0, 12]")
         need(self.noop_perturb >= 0, "noop_perturb", "must be >= 0")
         need(0 <= self.noop_perturb_frac <= 1, "noop_perturb_frac", "must be in [0, 1]")
         for key in ("lambda_plan", "lambda_cf", "lambda_noop", "lambda_roll", "cf_margin"):

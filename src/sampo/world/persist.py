@@ -58,6 +58,8 @@ INFERENCE_ADDED: dict[str, object] = {
     "rectification_strength": 0.5,
     "rectification_flow": "dis",
 }
+# Network options added since: a file written before them has the paper's network (off).
+NETWORK_ADDED: dict[str, object] = {"action_fourier": 0, "renderer_abs_pos": False}
 
 
 def read_model_meta(directory) -> dict:
@@ -85,7 +87,7 @@ def load_pretrained(directory, device="cpu"):
     # except the training-only options added since the format began (TRAINING_ONLY_ADDED), which
     # do not change the saved network and read as "off"
     fields = [f.name for f in dataclasses.fields(WorldModelConfig)]
-    config = {**TRAINING_ONLY_ADDED, **INFERENCE_ADDED, **meta["config"]}
+    config = {**TRAINING_ONLY_ADDED, **INFERENCE_ADDED, **NETWORK_ADDED, **meta["config"]}
     lacking = sorted(k for k in fields if k not in config)
     if lacking:
         raise ValueError(f"{path}: field 'config' lacks keys {lacking}")

@@ -28,6 +28,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from sampo.world.acvf import ACVF, ActionEncoder, per_token
+from sampo.world.action_features import GridPosition
 from sampo.world.config import WorldModelConfig
 from sampo.world.layers import MLP, CrossAttention, FlowTimeEmbedding, SelfAttention
 from sampo.world.rope import PyramidRope
@@ -116,10 +117,11 @@ class FlowRenderer(nn.Module):
         self.x_proj = nn.Linear(c, d)  # x_tau part of the input projection
         self.ctx_proj = nn.Linear(self.context_channels, d, bias=False)  # context part
         self.scale_emb = nn.Parameter(torch.randn(s_n, d) * 0.02)
+        self.grid_pos = GridPosition(d, cfg.scales) if cfg.renderer_abs_pos else None  # ours
         self.time_emb = FlowTimeEmbedding(d)
         self.state_proj = nn.Linear(cfg.planner_dim, d)
         if mode == "acvf":
-            self.psi = ActionEncoder(cfg.action_dim, cfg.action_embed_dim)
+            self.psi = ActionEncoder(cfg.action_dim, cfg.action_embed_dim, cfg.action_fourier)
         elif mode in ("concat", "adaln"):
             self.action_emb = MLP(cfg.action_dim, d, d)
         elif mode == "crossattn":
@@ -173,6 +175,8 @@ class FlowRenderer(nn.Module):
         sid = torch.tensor(scale_ids, device=dev)
         ctx = torch.cat([c.flatten(2).transpose(1, 2) for c in context], dim=1)  # (B, N, Cctx)
         ctx = self.ctx_proj(ctx) + per_token(self.scale_emb[sid].unsqueeze(0), seg)
+        if self.grid_pos is not None:  # absolute cell position (ours, action_features.py)
+            ctx = ctx + self.grid_pos(scale_ids, dev, ctx.dtype)
         cond = self.state_proj(states) + self.scale_emb[sid]  # (B, n, d)
         act: dict = {}
         if self.mode == "acvf":
