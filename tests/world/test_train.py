@@ -72,6 +72,19 @@ def test_train_command_writes_a_loadable_model_with_its_tokenizer(world, capsys)
     assert saved["status"] == "completed" and saved["step"] == 4
 
 
+def test_a_runs_own_config_yaml_serves_as_the_preset_of_a_new_run(world):
+    run = world / "run-cache"  # written by the test above (module-scoped fixture)
+    if not (run / "config.yaml").exists():
+        main(["train", "--data", str(world / "data"), "--tokenizer", str(world / "tok"),
+              "--out", str(run), *TINY])  # fmt: skip
+    text = (run / "config.yaml").read_text()
+    assert "dir:" in text  # the record names the store it read ...
+    again = load_world_config(str(run / "config.yaml"), ["model.flow_motion_weight=2"])
+    fresh = load_world_config(None, [*TINY, "model.flow_motion_weight=2"])
+    assert again.model == fresh.model and again.data.context == fresh.data.context
+    assert again.train.steps == fresh.train.steps  # ... and the record reloads as a preset
+
+
 def test_a_rerun_of_a_finished_run_keeps_its_trained_model(world):
     cfg = load_world_config(None, [*TINY, "train.eval_every=0", "train.sample_every=0",
                                    "data.eval_clips=0", "train.ema_decay=0.5"])  # fmt: skip

@@ -51,6 +51,8 @@ model:
   flow_target: latent
   flow_weights: [0.5, 0.5, 1.0, 2.0]
   coarse_noise: 0.3
+  # beta 8, not pusht-quick's 2: it moves the objects furthest; at 19 minutes it broke the block
+  # up in 15 % of 8-step windows (docs/results.md); whether 90 minutes keep the shape is unmeasured
   flow_motion_weight: 8.0
   ode_solver: euler
   ode_steps: [8, 8, 6, 6]

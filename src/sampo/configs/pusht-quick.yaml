@@ -50,12 +50,13 @@ encode:
 #   (1529 steps) reached a test one-step PSNR of 30.66 dB, `sampo eval` CF Acc 87.5 % and AA_cos
 #   0.44 (256 pairs); the quickstart model without them (2 threads, 2118 steps) 30.49 dB,
 #   83.2 % and 0.37 under the same evaluation.
-# - flow_motion_weight: 8 (ours, sampo/world/motion_weight.py): L_Flow weighs each latent cell by
+# - flow_motion_weight: 2 (ours, sampo/world/motion_weight.py): L_Flow weighs each latent cell by
 #   how much it really changes, so the few cells of the agent and the T block are not drowned by
-#   the static background. Controlled on the same data, tokenizer and seed, 1,000 steps each
-#   (docs/results.md, "Levers retrained"): the T block's 8-step displacement gain 0.14 -> 0.76,
-#   the agent's 0.15 -> 0.59, the latent action gain 0.15 -> 0.22, CF Acc 83.6 -> 84.4 %, FVD
-#   590 -> 452, at -0.9 dB PSNR and AA_cos 0.34 -> 0.32.
+#   the static background. Measured on this preset's own quickstart data and tokenizer at its
+#   19-minute budget (docs/results.md, "The quickstart with pusht-quick as it is now"), beta
+#   0 / 2 / 8: block 8-step gain 0.11 / 0.24 / 0.40, agent 8-step gain 0.16 / 0.40 / 0.55, block
+#   lost in 8-step windows 2.8 / 4.2 / 14.8 %, PSNR 26.5 / 25.7 / 24.9 dB, CF Acc 82.0 / 82.0 /
+#   81.6 %. Beta 8 moves more but breaks the block up; 2 keeps it.
 model:
   action_mode: acvf
   planner: multi
@@ -75,7 +76,7 @@ model:
   flow_target: latent
   flow_weights: [0.5, 0.5, 1.0, 2.0]
   coarse_noise: 0.3
-  flow_motion_weight: 8.0
+  flow_motion_weight: 2.0
   ode_solver: euler
   ode_steps: [8, 8, 6, 6]
   sample_temperature: 0.0

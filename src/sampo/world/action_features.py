@@ -5,8 +5,10 @@ Why: the ACVF control atom of equation (14) is ``W_o(RMSNorm(u) ⊙ B_s psi(ā))
 the token features ``u`` and one action vector shared by every token. PC-RoPE (eq. 19-21) puts
 position into attention only, so ``u`` carries no absolute position of its own, and the atom can
 only localise an effect through what the token shows. Where the action names a place in the
-frame (PushT's action is the agent's target point), the model must put the effect *at* that
-place. Two options give the product what it needs:
+frame (an absolute target point, such as gym-pusht's raw command, kept as ``actions_raw`` in
+sampo's PushT store), the model must put the effect *at* that place. Two options give the
+product what it needs (sampo's PushT store itself uses the relative command ``dx, dy``, a
+displacement from the agent, for which attention's relative positions already suffice):
 
 - ``action_fourier = K``: ``psi`` reads ``[ā, sin(omega_k ā), cos(omega_k ā) - 1]`` for
   ``omega_k = pi 2^(k-1)``, k = 0..K-1 (periods 4, 2, 1, 0.5 ... in standardised action units),

@@ -71,6 +71,10 @@ class WorldTrainConfig:
 SECTIONS = ("model", "train", "data", "rollout")
 
 
+# keys of ``data`` that a run writes into its config.yaml as a record of what it read
+RUN_RECORD_KEYS = ("dir", "cache")
+
+
 def load_world_config(preset: str | None, overrides: list[str] | None = None) -> WorldTrainConfig:
     """The ``model``, ``train`` and ``data`` sections of a preset, then ``section.key=value``
     overrides (``model.planner=single``, ``train.steps=500``). ``model.family=sampo`` gives the
@@ -87,6 +91,9 @@ def load_world_config(preset: str | None, overrides: list[str] | None = None) ->
     if preset:
         raw = read_preset(preset)
         base = {k: raw[k] for k in SECTIONS if k in raw and raw[k] is not None}
+        if isinstance(base.get("data"), dict):  # a run's own config.yaml as the preset: its
+            # store and cache are the run's record; a new run takes them from --data / --cache
+            base["data"] = {k: v for k, v in base["data"].items() if k not in RUN_RECORD_KEYS}
         if isinstance(base.get("model"), dict):
             base["model"] = {k: v for k, v in base["model"].items() if k != "family"}
         if not base:
