@@ -27,8 +27,8 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from sampo.world.acvf import ACVF, ActionEncoder, per_token
 from sampo.world.action_features import GridPosition
+from sampo.world.acvf import ACVF, ActionEncoder, per_token
 from sampo.world.config import WorldModelConfig
 from sampo.world.layers import MLP, CrossAttention, FlowTimeEmbedding, SelfAttention
 from sampo.world.rope import PyramidRope
