@@ -39,7 +39,7 @@ def test_rollout_video_matches_an_independent_rollout(run, tmp_path):
     out = model.rollout(np.array(ep.frames[2:4])[None], acts[None, 3:7],
                         context_actions=acts[None, 2:3], tokenizer=tok, seed=0)  # fmt: skip
     pred = out.frames[0].clamp(0, 1)
-    real = torch.from_numpy(np.asarray(ep.frames[4:8])).permute(0, 3, 1, 2)
+    real = torch.from_numpy(np.array(ep.frames[4:8])).permute(0, 3, 1, 2)
     assert np.allclose(res["psnr"], psnr(pred, real).numpy(), atol=1e-3)
     strip = iio.imread(res["strip"])
     h = 64 * 2 + BAR

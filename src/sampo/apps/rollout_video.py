@@ -113,7 +113,7 @@ def rollout_video(checkpoint, data, out, cfg: RolloutVideoConfig | None = None,
     )  # fmt: skip
     imagined = res.frames[0].clamp(0, 1)  # (K, 3, H, W)
     pred_u8 = (imagined * 255).round().to(torch.uint8).permute(0, 2, 3, 1).numpy()
-    real = np.asarray(ep.frames[cfg.start + tc : cfg.start + tc + steps])  # may be shorter
+    real = np.array(ep.frames[cfg.start + tc : cfg.start + tc + steps])  # a copy; may be shorter
     db = psnr(imagined[: len(real)], torch.from_numpy(real).permute(0, 3, 1, 2)).tolist()
     blank = np.zeros_like(ctx_frames[0])
     video = []
