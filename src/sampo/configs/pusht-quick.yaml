@@ -56,7 +56,7 @@ encode:
 #   19-minute budget (docs/results.md, "The quickstart with pusht-quick as it is now"), beta
 #   0 / 2 / 8: block 8-step gain 0.11 / 0.24 / 0.40, agent 8-step gain 0.16 / 0.40 / 0.55, block
 #   lost in 8-step windows 2.8 / 4.2 / 14.8 %, PSNR 26.5 / 25.7 / 24.9 dB, CF Acc 82.0 / 82.0 /
-#   81.6 %. Beta 8 moves more but breaks the block up; 2 keeps it.
+#   81.6 %. Beta 8 moves more but breaks the block up; 2 keeps it findable, though shrunk.
 model:
   action_mode: acvf
   planner: multi
