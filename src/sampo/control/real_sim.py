@@ -146,6 +146,9 @@ def set_scene(env, agent: np.ndarray, block_pose: np.ndarray) -> None:
     # a contact of the random reset pose is still cached for that step, and its impulse nudges
     # the block (by up to ~0.1 px); placing again after the step leaves the asked pose exactly
     place()
+    for body in (u.agent, u.block):  # the shapes' world geometry (what render draws) was cached
+        for shape in body.shapes:  # at the step, before the second placing: update it
+            shape.cache_bb()
 
 
 def coverage(env) -> float:
