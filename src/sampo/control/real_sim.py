@@ -156,7 +156,11 @@ def coverage(env) -> float:
     return float(env.unwrapped._get_coverage())
 
 
-def reward(cov: float, threshold: float = 0.95) -> float:
+# gym-pusht's success_threshold, and the coverage at which its reward saturates
+SUCCESS_THRESHOLD = 0.95
+
+
+def reward(cov: float, threshold: float = SUCCESS_THRESHOLD) -> float:
     """gym-pusht's reward: coverage over the success threshold, clipped to [0, 1]."""
     return float(np.clip(cov / threshold, 0.0, 1.0))
 

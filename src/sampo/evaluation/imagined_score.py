@@ -21,10 +21,10 @@ from __future__ import annotations
 import numpy as np
 
 from sampo.control.frame_coverage import FrameCoverage
+from sampo.control.real_sim import SUCCESS_THRESHOLD
 from sampo.data.pusht_detect import PushTDetection
 
 IMAGINED_SCORES = ("auto", "reward", "detector")
-SUCCESS_COVERAGE = 0.95  # gym-pusht's success threshold, and the reward's saturation point
 NO_RETURN = "the sum of imagined rewards needs a reward head ({why})"
 
 
@@ -74,7 +74,7 @@ class ImaginedScore:
 
     def final_coverage(self, j: int) -> float:
         if self.frames is None:
-            return SUCCESS_COVERAGE * float(np.clip(self.last_reward[j], 0.0, 1.0))
+            return SUCCESS_THRESHOLD * float(np.clip(self.last_reward[j], 0.0, 1.0))
         return float(self.cov[j])
 
     def block_found(self, j: int) -> bool | None:

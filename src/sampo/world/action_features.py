@@ -31,14 +31,19 @@ import torch
 import torch.nn as nn
 
 
+def octave_angles(x: torch.Tensor, octaves: int) -> torch.Tensor:
+    """``(..., D) -> (..., D * octaves)``: ``omega_k x``, ``omega_k = pi 2^(k-1)``, k < K."""
+    omega = math.pi * 2.0 ** (torch.arange(octaves, device=x.device, dtype=x.dtype) - 1)
+    return (x.unsqueeze(-1) * omega).flatten(-2)
+
+
 def fourier_action(a: torch.Tensor, octaves: int) -> torch.Tensor:
     """``(B, A) -> (B, A (1 + 2 octaves))``: ``[ā, sin(omega_k ā), cos(omega_k ā) - 1]``,
     zero where ``ā = 0``."""
     if octaves <= 0:
         return a
-    omega = math.pi * 2.0 ** (torch.arange(octaves, device=a.device, dtype=a.dtype) - 1)
-    x = a.unsqueeze(-1) * omega  # (B, A, K)
-    feats = [a, torch.sin(x).flatten(-2), (torch.cos(x) - 1).flatten(-2)]
+    x = octave_angles(a, octaves)
+    feats = [a, torch.sin(x), torch.cos(x) - 1]
     return torch.cat(feats, dim=-1)
 
 
@@ -62,13 +67,9 @@ class GridPosition(nn.Module):
         self.octaves = max(1, int(math.log2(max(sides))) + 1)
         self.proj = nn.Linear(4 * self.octaves, dim, bias=False)
         nn.init.zeros_(self.proj.weight)
-        feats = []
-        for side in sides:
-            p = cell_centres(side).unsqueeze(-1)  # (N, 2, 1)
-            omega = math.pi * 2.0 ** (torch.arange(self.octaves, dtype=torch.float32) - 1)
-            x = (p * omega).flatten(1)  # (N, 2K)
-            feats.append(torch.cat([torch.sin(x), torch.cos(x)], dim=-1))
-        self._feats = feats  # per scale: (H_s W_s, 4K); fixed, not saved
+        angles = [octave_angles(cell_centres(side), self.octaves) for side in sides]  # (N, 2K)
+        # per scale: (H_s W_s, 4K); fixed, not saved
+        self._feats = [torch.cat([torch.sin(x), torch.cos(x)], dim=-1) for x in angles]
 
     def forward(self, scale_ids: list[int], device: torch.device, dtype: torch.dtype):
         """``(N, dim)`` for the tokens of ``scale_ids`` in order."""
