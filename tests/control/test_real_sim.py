@@ -70,6 +70,18 @@ def test_set_scene_puts_the_block_exactly_where_asked():
         set_scene(env, np.array([1.0, 2.0]), np.array([1.0, np.nan, 0.0]))
 
 
+def test_set_scene_renders_the_asked_pose_whatever_came_before():
+    # the random reset inside set_scene, and the scene before it, differ from call to call; the
+    # rendered frame of the asked scene must not (the renderer draws the shapes' cached geometry)
+    env, rng, frames = make_env(96), np.random.default_rng(0), []
+    for _ in range(12):
+        set_scene(env, np.array([60.0, 450.0]), rng.uniform([120, 120, -np.pi], [390, 390, np.pi]))
+        set_scene(env, np.array([60.0, 450.0]), GOAL_POSE + np.array([8.0, -5.0, 0.2]))
+        frames.append(env.get_obs()["pixels"])
+    env.close()
+    assert all(np.array_equal(frames[0], f) for f in frames[1:])
+
+
 def test_run_episode_records_a_reproducible_chunked_run():
     env = make_env(64)
     pol = make_camera_policy("pose_pusher", PolicyConfig(chunk=3))
