@@ -81,3 +81,36 @@ def test_rollout_refuses_a_missing_episode(run, tmp_path, capsys):
     rc = main(["rollout", str(run / "world" / "model"), "--data", str(run / "data"),
                "--episode", "99", "--out", str(tmp_path / "v.mp4")])  # fmt: skip
     assert rc == 2 and "no episode 99" in capsys.readouterr().err
+
+
+def test_inference_options_reach_the_model_and_bad_ones_are_refused(
+    run, tmp_path, capsys, monkeypatch
+):
+    """``sampo rollout CKPT model.KEY=VALUE``: the inference options of ``sampo eval`` are set on
+    the loaded model; a training option or a bare KEY=VALUE is a one-line error."""
+    import argparse
+
+    import sampo.control.world_spec as world_spec
+    from sampo.cli.common import inference_overrides
+
+    ckpt, data = run / "world" / "model", run / "data"
+    model, _ = load_world(ckpt, inference=["model.action_guidance=2", "model.ode_steps=[1,1,1,1]"])
+    assert model.cfg.action_guidance == 2.0 and model.cfg.ode_steps == [1, 1, 1, 1]
+    loaded = []
+    original = world_spec.load_world
+    monkeypatch.setattr(world_spec, "load_world", lambda *a, **k: loaded.append(original(*a, **k))
+                        or loaded[-1])  # fmt: skip
+    base = ["--data", str(data), "--episode", "1", "--steps", "3", "--out"]
+    rc = main(["rollout", str(ckpt), "model.action_guidance=0", *base, str(tmp_path / "c.mp4")])
+    assert rc == 0 and loaded[-1][0].cfg.action_guidance == 0.0
+    for bad, named in (
+        ("model.renderer_dim=8", "renderer_dim"),
+        ("action_guidance=2", "model.KEY"),
+    ):
+        rc = main(["rollout", str(ckpt), bad, *base, str(tmp_path / "d.mp4")])
+        err = capsys.readouterr().err
+        assert rc == 2 and named in err and len(err.strip().splitlines()) == 1
+    # an option in CHECKPOINT's place (the shipped model by default) is moved back
+    ns = argparse.Namespace(checkpoint="model.action_guidance=2", inference=["model.top_k=3"])
+    assert inference_overrides(ns) == ["model.action_guidance=2", "model.top_k=3"]
+    assert ns.checkpoint is None

@@ -25,6 +25,8 @@ CONFIGS = {
     "acvf_head_only": dict(acvf_in_blocks=False, sample_temperature=0.5),
     "action_free": dict(action_conditioned=False),
     "fourier_abs_pos": dict(action_fourier=3, renderer_abs_pos=True),
+    "acvf_guided": dict(action_guidance=2.0),
+    "adaln_guided_heun": dict(action_mode="adaln", action_guidance=0.5, ode_solver="heun"),
 }
 
 

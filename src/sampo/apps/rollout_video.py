@@ -34,6 +34,7 @@ class RolloutVideoConfig:
     dtype: str | None = None  # auto | float32 | bfloat16; None: the model's
     scale: int = 4  # enlargement of the 64-px frames
     strip: int = 8  # frames in the PNG strip
+    inference: list[str] = field(default_factory=list)  # model.KEY=VALUE, as sampo eval's
 
 
 def read_actions(path: str | Path, action_dim: int) -> np.ndarray:
@@ -73,7 +74,7 @@ def rollout_video(checkpoint, data, out, cfg: RolloutVideoConfig | None = None,
     cfg = cfg or RolloutVideoConfig()
     store = EpisodeStore.open(data)
     meta = store.meta
-    model, tok = load_world(checkpoint)
+    model, tok = load_world(checkpoint, inference=cfg.inference)
     if meta.action_free or meta.action_dim != model.cfg.action_dim:
         raise ValueError(
             f"{store.root}: the dataset's actions ({meta.action_dim}) do not fit the model's "

@@ -25,6 +25,35 @@ def add_checkpoint(p: argparse.ArgumentParser) -> None:
     )
 
 
+def add_inference(p: argparse.ArgumentParser) -> None:
+    """Trailing ``model.KEY=VALUE`` inference options of a trained model, as ``sampo eval``
+    takes them (read them with :func:`inference_overrides`)."""
+    p.add_argument(
+        "inference",
+        nargs="*",
+        metavar="model.KEY=VALUE",
+        help="inference options of the model, as for sampo eval (e.g. model.action_guidance=2, "
+        "model.sample_temperature=0.5)",
+    )
+
+
+def inference_overrides(args: argparse.Namespace) -> list[str]:
+    """``args.inference``, checked; an option that argparse took for the optional CHECKPOINT
+    (``sampo rollout model.action_guidance=2 --data D ...``) is moved back and CHECKPOINT
+    becomes the default."""
+    from sampo.core.config import ConfigError
+
+    items = list(getattr(args, "inference", None) or [])
+    ckpt = getattr(args, "checkpoint", None)
+    if isinstance(ckpt, str) and ckpt.startswith("model.") and "=" in ckpt:
+        items.insert(0, ckpt)
+        args.checkpoint = None
+    for item in items:
+        if not item.startswith("model.") or "=" not in item:
+            raise ConfigError(f"{item!r}: inference options are written model.KEY=VALUE")
+    return items
+
+
 def add_ode_steps(p: argparse.ArgumentParser) -> None:
     """``--ode-steps N [N ...]``: ODE steps per scale (None: the model's)."""
     p.add_argument(

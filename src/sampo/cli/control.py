@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import argparse
 
+from sampo.cli.common import add_inference, inference_overrides
+
 
 def _steps_list(text: str) -> list[int]:
     if text in ("model", ""):
@@ -39,6 +41,7 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of the initial states (0)")
     p.add_argument("--context", type=int, default=2, help="real context frames Tc (2)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
+    add_inference(p)
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -137,7 +140,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
                         chunk=args.chunk, seed=args.seed, context=args.context,
                         ode_steps=args.ode_steps, batch=args.batch, videos=args.videos,
                         agent_source=args.agent_source,
-                        imagined_score=args.imagined_score)  # fmt: skip
+                        imagined_score=args.imagined_score,
+                        inference=inference_overrides(args))  # fmt: skip
     if args.policies:
         cfg.policies = list(args.policies)
     r = simulate(args.checkpoint, args.data, args.out, cfg, progress=not args.quiet)
@@ -167,7 +171,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
                          plan_ode_steps=args.plan_ode_steps, context=args.context,
                          oracle_samples=args.oracle_samples,
                          oracle_iterations=args.oracle_iterations, methods=args.methods,
-                         seed=args.seed)  # fmt: skip
+                         seed=args.seed, inference=inference_overrides(args))  # fmt: skip
     r = plan(args.checkpoint, args.data, args.out, cfg, progress=not args.quiet)
     for m in args.methods:
         s = r[m]

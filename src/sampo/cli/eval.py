@@ -70,7 +70,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         metavar="key=value",
         help="protocol field overrides; model.KEY=VALUE sets an inference option of the model "
         "(model.rectification=true, model.rectification_strength=0.5, model.sample_temperature, "
-        "model.ode_steps=[2,2,2,2])",
+        "model.ode_steps=[2,2,2,2], model.action_guidance=2)",
     )
     p.set_defaults(func=cmd_eval)
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import argparse
 
-from sampo.cli.common import add_checkpoint, add_ode_steps
+from sampo.cli.common import add_checkpoint, add_inference, add_ode_steps, inference_overrides
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -53,6 +53,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="S",
         help="pause a session after S seconds without input (default: 120)",
     )
+    add_inference(p)
     p.set_defaults(func=cmd_play)  # fmt: skip
 
 
@@ -66,7 +67,9 @@ def cmd_play(args: argparse.Namespace) -> int:
     if args.threads < 1 or args.max_fps < 0 or args.idle <= 0:
         raise ValueError("--threads must be >= 1, --max-fps >= 0 and --idle > 0")
     torch.set_num_threads(args.threads)
-    world = load_play_world(args.checkpoint, args.data, args.ode_steps, args.dtype, args.agent)
+    inference = inference_overrides(args)
+    world = load_play_world(args.checkpoint, args.data, args.ode_steps, args.dtype, args.agent,
+                            inference)  # fmt: skip
     serve(world, args.host, args.port, real=not args.no_real, max_fps=args.max_fps,
           idle_s=args.idle)  # fmt: skip
     return 0

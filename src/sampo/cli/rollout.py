@@ -6,7 +6,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from sampo.cli.common import add_checkpoint, add_ode_steps
+from sampo.cli.common import add_checkpoint, add_inference, add_ode_steps, inference_overrides
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -35,6 +35,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         choices=("auto", "float32", "bfloat16"),
         help="inference precision (default: the model's)",
     )
+    add_inference(p)
     p.set_defaults(func=cmd_rollout)  # fmt: skip
 
 
@@ -42,8 +43,9 @@ def cmd_rollout(args: argparse.Namespace) -> int:
     from sampo.apps.rollout_video import RolloutVideoConfig, rollout_video
     from sampo.control.pretrained import resolve_checkpoint
 
+    inference = inference_overrides(args)
     ckpt = resolve_checkpoint(args.checkpoint)
-    cfg = RolloutVideoConfig(
+    cfg = RolloutVideoConfig(inference=inference,
         episode=args.episode, start=args.start, steps=args.steps, context=args.context,
         seed=args.seed, ode_steps=list(args.ode_steps or []), dtype=args.dtype,
     )  # fmt: skip

@@ -14,6 +14,7 @@ convention of Gymnasium's ``ClipAction`` wrapper and of its continuous-control e
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -69,17 +70,26 @@ class Context:
     start: int = 0  # its first frame
 
 
-def load_world(checkpoint: str | Path, device: str = "cpu"):
+def load_world(checkpoint: str | Path, device: str = "cpu", inference: Sequence[str] = ()):
     """``(model, tokenizer)`` of a saved world model: its directory (``world_model.json``) or a
-    ``sampo train`` run directory holding ``model/``. Errors name the file and field."""
-    from sampo.world.persist import CONFIG_FILE, load_pretrained, load_tokenizer
+    ``sampo train`` run directory holding ``model/``. ``inference``: ``model.KEY=VALUE``
+    inference options set on the loaded model, as ``sampo eval`` takes them (e.g.
+    ``model.action_guidance=2``). Errors name the file and field."""
+    from sampo.world.persist import (
+        CONFIG_FILE,
+        apply_inference_overrides,
+        load_pretrained,
+        load_tokenizer,
+    )
 
     path = Path(checkpoint)
     if not path.exists():
         raise FileNotFoundError(f"{path}: world-model checkpoint not found")
     if not (path / CONFIG_FILE).exists() and (path / "model" / CONFIG_FILE).exists():
         path = path / "model"
-    return load_pretrained(path, device), load_tokenizer(path, device)
+    model = load_pretrained(path, device)
+    apply_inference_overrides(model, list(inference))
+    return model, load_tokenizer(path, device)
 
 
 class WorldSpec:

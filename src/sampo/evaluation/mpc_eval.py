@@ -80,6 +80,7 @@ class PlanEvalConfig:
     oracle_iterations: int = 2
     methods: list[str] = field(default_factory=lambda: list(METHODS))
     seed: int = 0
+    inference: list[str] = field(default_factory=list)  # model.KEY=VALUE, as sampo eval's
 
     def planner_config(self) -> PlannerConfig:
         return PlannerConfig(self.planner, samples=self.samples, horizon=self.horizon,
@@ -135,10 +136,12 @@ def make_controller(world: PushTWorld, method: str, cfg: PlanEvalConfig):
 def _key(world: PushTWorld, cfg: PlanEvalConfig, method: str) -> str:
     keys = {**asdict(cfg), "methods": [method], "checkpoint": str(world.checkpoint.resolve()),
             "data": str(world.data.resolve())}  # fmt: skip
+    if not keys["inference"]:  # the key of runs made before the option existed
+        keys.pop("inference")
     if method != "world_model":  # their episodes do not depend on the world-model settings
         for k in ("objective", "plan_ode_steps", "samples", "iterations", "elites", "execute",
-                  "context", "checkpoint"):  # fmt: skip
-            keys.pop(k)
+                  "context", "checkpoint", "inference"):  # fmt: skip
+            keys.pop(k, None)
     return hashlib.sha256(json.dumps(keys, sort_keys=True).encode()).hexdigest()[:16]
 
 
@@ -192,7 +195,7 @@ def plan(checkpoint: str | Path, data: str | Path | None, out: str | Path,
     """Run the comparison (module doc); writes ``OUT/mpc.json`` and ``OUT/mpc.md``."""
     cfg = cfg or PlanEvalConfig()
     cfg.validate()
-    world = open_pusht_world(checkpoint, data)
+    world = open_pusht_world(checkpoint, data, inference=cfg.inference)
     if "world_model" in cfg.methods and cfg.objective == "reward" and not world.heads["reward"]:
         raise ValueError(
             f"{checkpoint}: objective=reward needs a reward head ({world.no_head('reward')}); "

@@ -73,6 +73,7 @@ class RankingConfig:
     videos: int = 1  # episodes per policy written as side-by-side videos
     agent_source: str = "auto"  # the agent position inside the model: auto | head | detector
     imagined_score: str = "auto"  # the imagined coverage from: auto | reward | detector
+    inference: list[str] = field(default_factory=list)  # model.KEY=VALUE, as sampo eval's
 
     def validate(self) -> None:
         for key in ("episodes", "steps", "chunk", "context", "batch"):
@@ -117,6 +118,8 @@ def uses_head(world: PushTWorld, cfg: RankingConfig) -> bool:
 def fingerprint(world: PushTWorld, cfg: RankingConfig, name: str) -> str:
     keys = {**asdict(cfg), "policies": [name], "checkpoint": str(world.checkpoint.resolve()),
             "data": str(world.data.resolve()), "score": score_kind(world, cfg)}  # fmt: skip
+    if not keys["inference"]:  # the key of runs made before the option existed
+        keys.pop("inference")
     return hashlib.sha256(json.dumps(keys, sort_keys=True).encode()).hexdigest()[:16]
 
 
@@ -255,7 +258,7 @@ def simulate(
 
     cfg = cfg or RankingConfig()
     cfg.validate()
-    world = open_pusht_world(checkpoint, data)
+    world = open_pusht_world(checkpoint, data, inference=cfg.inference)
     kind = score_kind(world, cfg)
     out = Path(out)
     parts = out / "parts"

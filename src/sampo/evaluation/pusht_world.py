@@ -14,6 +14,7 @@ Every failure is one line naming the file or field.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -83,8 +84,8 @@ def resolve_data(checkpoint: str | Path, data: str | Path | None) -> Path:
 
 
 def open_pusht_world(checkpoint: str | Path, data: str | Path | None = None,
-                     device: str = "cpu") -> PushTWorld:  # fmt: skip
-    """Load and check (module doc)."""
+                     device: str = "cpu", inference: Sequence[str] = ()) -> PushTWorld:  # fmt: skip
+    """Load and check (module doc); ``inference``: ``model.KEY=VALUE`` options of the model."""
     ckpt = Path(checkpoint)
     if not ckpt.exists():
         raise FileNotFoundError(f"{ckpt}: world-model checkpoint not found")
@@ -102,7 +103,7 @@ def open_pusht_world(checkpoint: str | Path, data: str | Path | None = None,
             f"{root / 'meta.json'}: need 2-D actions and square frames (action_dim "
             f"{meta.action_dim}, image_shape {list(meta.image_shape)})"
         )
-    model, tokenizer = load_world(ckpt, device)
+    model, tokenizer = load_world(ckpt, device, inference)
     if not model.cfg.action_conditioned:
         raise ValueError(f"{ckpt}: action-free world model (action_conditioned=false)")
     if model.cfg.action_dim != meta.action_dim:

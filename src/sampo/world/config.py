@@ -90,6 +90,13 @@ class WorldModelConfig:
     # diversity for fidelity; T = 0 gives the deterministic mean-noise path, suited to
     # deterministic simulators such as PushT. Training's flow loss always uses T = 1.
     sample_temperature: float = 1.0
+    # Action guidance at inference (ours, off at 1.0; the paper has none): each velocity becomes
+    # v(a_null) + w (v(a) - v(a_null)), the no-op velocity plus w times the whole network's
+    # control effect, at the same x_tau, tau, context and planner state. w > 1 amplifies an
+    # action the model under-plays; it costs a second velocity evaluation per ODE step and
+    # applies only in eval mode (rollout-aware training samples unguided).
+    action_guidance: float = 1.0
+    action_guidance_scales: list[int] = field(default_factory=list)  # scale indices; []: all
     # Optional optical-flow rectification at inference (Sec. III-E; a diagnostic baseline, off by
     # default): sampling is steered toward the previous latent warped by the dense optical flow
     # of the last two frames, v' = (1 - lambda) v + lambda v* (sampo.world.rectification).
@@ -197,6 +204,12 @@ class WorldModelConfig:
         need(self.gamma_max > 0, "gamma_max", "must be > 0")
         need(self.acvf_eta_scale > 0, "acvf_eta_scale", "must be > 0")
         need(self.sample_temperature >= 0, "sample_temperature", "must be >= 0")
+        need(self.action_guidance >= 0, "action_guidance", "must be >= 0 (1 = off)")
+        need(
+            all(0 <= k < self.num_scales for k in self.action_guidance_scales),
+            "action_guidance_scales",
+            f"entries must be scale indices 0..{self.num_scales - 1}",
+        )
         need(0 <= self.rectification_strength <= 1, "rectification_strength", "must be in [0, 1]")
         n = self.num_scales
         for key in ("ode_steps", "flow_weights", "plan_weights"):

@@ -57,6 +57,8 @@ INFERENCE_ADDED: dict[str, object] = {
     "rectification": False,
     "rectification_strength": 0.5,
     "rectification_flow": "dis",
+    "action_guidance": 1.0,
+    "action_guidance_scales": [],
 }
 # Network options added since: a file written before them has the paper's network (off).
 NETWORK_ADDED: dict[str, object] = {"action_fourier": 0, "renderer_abs_pos": False}
@@ -131,7 +133,7 @@ def load_tokenizer(directory, device="cpu"):
 # (``ode_steps``: the Euler steps per scale of Algorithm 2, e.g. ``model.ode_steps=[2,2,2,2]``).
 INFERENCE_KEYS = (
     "rectification", "rectification_strength", "rectification_flow", "sample_temperature", "top_k",
-    "ode_steps",
+    "ode_steps", "action_guidance", "action_guidance_scales",
 )  # fmt: skip
 
 

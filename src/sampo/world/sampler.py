@@ -172,16 +172,27 @@ class FastSampler:
         t1 = torch.tensor([k * dt for k in range(steps)], dtype=torch.float32)
         taus = t1 if solver == "euler" else torch.stack([t1, t1 + dt], 1).flatten()
         table = self.time_table(plan, taus)
+        null = model.guidance_plan(ctx, state, action, scale)  # action guidance (off at w = 1)
+        null_table = None if null is None else self.time_table(null, taus)
+        w = model.cfg.action_guidance
+
+        def field(x, i):
+            v, d, c = self.velocity(x, plan, table[i])
+            if null is not None:
+                v0 = self.velocity(x, null, null_table[i])[0]
+                v = v0 + w * (v - v0)
+            return v, d, c
+
         x, d_acc, c_acc = x0.float(), None, None
         with torch.autocast(x.device.type, enabled=False):
             for k in range(steps):
                 if solver == "euler":
-                    v, d, c = self.velocity(x, plan, table[k])
+                    v, d, c = field(x, k)
                     x = x + dt * v.float()
                     d_acc, c_acc = _acc(d_acc, d, dt), _acc(c_acc, c, dt)
                     continue
-                v1, d1, c1 = self.velocity(x, plan, table[2 * k])
-                v2, d2, c2 = self.velocity(x + dt * v1.float(), plan, table[2 * k + 1])
+                v1, d1, c1 = field(x, 2 * k)
+                v2, d2, c2 = field(x + dt * v1.float(), 2 * k + 1)
                 x = x + 0.5 * dt * (v1.float() + v2.float())
                 d_acc = _acc(_acc(d_acc, d1, 0.5 * dt), d2, 0.5 * dt)
                 c_acc = _acc(_acc(c_acc, c1, 0.5 * dt), c2, 0.5 * dt)

@@ -164,6 +164,8 @@ class WorldModel(nn.Module):
         velocity toward (``sampo.world.rectification``); None: the model's own field."""
         ctx = self.render_context(coarse_next, history, scale)
         plan = self.renderer.prepare([ctx], planner_state.unsqueeze(1), action, [scale])
+        null = self.guidance_plan(ctx, planner_state, action, scale)
+        w = self.cfg.action_guidance
         if guide is not None:
             from sampo.world.rectification import rectify_velocity
 
@@ -173,6 +175,9 @@ class WorldModel(nn.Module):
             out = self.renderer.velocity([x], tau.view(-1, 1), plan)
             d, c = out.drift_velocity, out.control_residual
             v = out.velocity[0]
+            if null is not None:  # action guidance: v(a_null) + w (v(a) - v(a_null))
+                v0 = self.renderer.velocity([x], tau.view(-1, 1), null).velocity[0]
+                v = v0 + w * (v - v0)
             if guide is not None:
                 v = rectify_velocity(v, x, tau, target, strength)
             return v, None if d is None else d[0], None if c is None else c[0]
@@ -180,6 +185,18 @@ class WorldModel(nn.Module):
         steps = steps or self.cfg.ode_steps[scale]
         res = solve(fn, noise, steps, solver or self.cfg.ode_solver)
         return replace(res, x1=self.from_flow(res.x1, history))
+
+    def guidance_plan(self, ctx, planner_state, action, scale: int):
+        """The renderer's plan under the no-op action a_null = 0 where action guidance is on
+        (``cfg.action_guidance != 1``, eval mode, an action given, ``scale`` among
+        ``cfg.action_guidance_scales`` or that list empty), else None."""
+        cfg = self.cfg
+        if self.training or action is None or cfg.action_guidance == 1.0:
+            return None
+        if cfg.action_guidance_scales and scale not in cfg.action_guidance_scales:
+            return None
+        null = torch.zeros_like(action)
+        return self.renderer.prepare([ctx], planner_state.unsqueeze(1), null, [scale])
 
     def flow_target(self, next_latent: torch.Tensor, history: torch.Tensor) -> torch.Tensor:
         """What the flow of scale s generates from ``next_latent`` z_{t+1}^s (B, C, H, W) and

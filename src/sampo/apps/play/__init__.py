@@ -13,20 +13,21 @@ __all__ = ["PlaySession", "PlayWorld", "load_play_world", "serve"]
 
 
 def load_play_world(checkpoint=None, data=None, ode_steps=None, dtype=None,
-                    agent: str = "detector") -> PlayWorld:  # fmt: skip
+                    agent: str = "detector", inference=()) -> PlayWorld:  # fmt: skip
     """The model of ``checkpoint`` (default: the shipped one, see
     :func:`sampo.control.pretrained.resolve_checkpoint`) with the dataset it plays in: the
     shipped model's own metadata, or the episode store ``data`` (needed for a checkpoint that
     has none; its held-out episodes give the contexts outside PushT). ``ode_steps``: per scale;
     by default a shipped model's ``play.ode_steps`` (the fewest steps that its card measured as
-    losing nothing, see :func:`sampo.apps.ship.fewer_ode_steps`), else the model's own."""
+    losing nothing, see :func:`sampo.apps.ship.fewer_ode_steps`), else the model's own.
+    ``inference``: ``model.KEY=VALUE`` options of the model, as ``sampo eval`` takes them."""
     from sampo.control.pretrained import CARD_FILE, read_dataset_info, resolve_checkpoint
     from sampo.control.world_spec import load_world
     from sampo.core.io import read_json
     from sampo.data.store import EpisodeStore
 
     ckpt = resolve_checkpoint(checkpoint)
-    model, tok = load_world(ckpt)
+    model, tok = load_world(ckpt, inference=inference)
     card_path = Path(ckpt) / CARD_FILE
     if not ode_steps and card_path.exists():  # a shipped model's measured play setting
         ode_steps = ((read_json(card_path, "model card") or {}).get("play") or {}).get("ode_steps")
