@@ -38,6 +38,10 @@ from sampo.world.velocity_net import VelocityNet
 from sampo.world.world_model import NextFrame, initial_noise
 
 
+# compiled graphs for at most this many rows (candidates x clips) use inductor's C++ wrapper
+CPP_WRAPPER_MAX_BATCH = 8
+
+
 def supports(model) -> bool:
     """True where this path covers the model's renderer (all but the crossattn baseline)."""
     return model.renderer.mode != "crossattn"
@@ -132,7 +136,10 @@ class FastSampler:
                 self._compiled = torch.compile(self.net, dynamic=False)
             import torch._inductor.config as inductor_config
 
-            with inductor_config.patch(freezing=True):
+            # small batches are bound by the per-kernel launch cost of inductor's Python
+            # wrapper; its C++ wrapper cuts it (docs/speed.md: 1.35x at batch 1, slower at 200)
+            small = args[0].shape[0] <= CPP_WRAPPER_MAX_BATCH
+            with inductor_config.patch(freezing=True, cpp_wrapper=small):
                 return self._compiled(*args)
         except Exception as exc:  # no compiler, unsupported build: fall back to eager
             msg = f"torch.compile of the renderer failed ({exc!r:.200}); running eagerly"
