@@ -10,10 +10,14 @@ scale, averaged over the steps with any change:
 - ``cos`` / ``gain``: cos(d^, d) and <d^, d> / ||d||^2 over all cells (AA_cos and the action
   gain of ``sampo eval`` use the same quantities after the planner pooling);
 - ``cos_moving`` / ``gain_moving``: the same on the moving cells only;
-- ``error_moving``: ||d^ - d||^2 / ||d||^2 on the moving cells (1 = no better than predicting
-  no change there);
-- ``spurious_static``: ||d^||^2 on the static cells / ||d||^2 on the moving ones (change
-  predicted where nothing changes).
+- ``error_moving``: sum over steps of ||d^ - d||^2 on the moving cells over the sum of ||d||^2
+  there (1 = no better than predicting no change there), and ``error_moving_median``, the
+  median of the per-step ratio;
+- ``spurious_static``: sum of ||d^||^2 on the static cells over the sum of ||d||^2 on the moving
+  ones (change predicted where nothing changes).
+
+(The two error figures are ratios of sums, not means of per-step ratios, which steps with a
+tiny true change, such as jittered holds, would dominate.)
 
 For a predictor whose motion is calibrated in the mean-squared sense the expected gain is about
 cos^2: a prediction that points only partly the right way is shrunk, so a low gain follows from
@@ -42,7 +46,7 @@ from sampo.tokenizer.cache import LatentCache
 from sampo.world import WorldModel
 from sampo.world.persist import apply_inference_overrides
 
-KEYS = ("cos", "gain", "cos_moving", "gain_moving", "error_moving", "spurious_static")
+KEYS = ("cos", "gain", "cos_moving", "gain_moving")
 
 
 def step_stats(d: torch.Tensor, dh: torch.Tensor) -> dict[str, float] | None:
@@ -59,8 +63,9 @@ def step_stats(d: torch.Tensor, dh: torch.Tensor) -> dict[str, float] | None:
         "gain": float((d * dh).sum() / d.pow(2).sum()),
         "cos_moving": float(F.cosine_similarity(dm.flatten(), hm.flatten(), 0)),
         "gain_moving": float((dm * hm).sum()) / true_moving,
-        "error_moving": float((hm - dm).pow(2).sum()) / true_moving,
-        "spurious_static": float(dh[:, ~mov].pow(2).sum()) / true_moving,
+        "err": float((hm - dm).pow(2).sum()),
+        "true": true_moving,
+        "spur": float(dh[:, ~mov].pow(2).sum()),
         "moving_cells": int(mov.sum()),
     }
 
@@ -107,6 +112,10 @@ def main(argv: list[str] | None = None) -> dict:
         side = model.cfg.scales[s]
         rec = {"scale": side, "steps": len(rs), "cells": side * side}
         rec.update({k: round(float(np.mean([r[k] for r in rs])), 4) for k in KEYS})
+        err, true, spur = (np.array([r[k] for r in rs]) for k in ("err", "true", "spur"))
+        rec["error_moving"] = round(float(err.sum() / true.sum()), 4)
+        rec["error_moving_median"] = round(float(np.median(err / true)), 4)
+        rec["spurious_static"] = round(float(spur.sum() / true.sum()), 4)
         rec["moving_cells"] = round(float(np.mean([r["moving_cells"] for r in rs])), 2)
         per_scale.append(rec)
         print(" ".join(f"{k} {v}" for k, v in rec.items()), flush=True)
