@@ -84,7 +84,8 @@ def main(argv: list[str] | None = None) -> dict:
     }  # fmt: skip
     print(row, flush=True)
     out = Path(args.out)
-    doc = read_json(out, "benchmark results") if out.exists() else {"machine": machine(), "rows": []}
+    empty = {"machine": machine(), "rows": []}
+    doc = read_json(out, "benchmark results") if out.exists() else empty
     doc["rows"].append(row)
     atomic_write_json(out, doc)
     return row

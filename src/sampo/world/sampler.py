@@ -37,7 +37,6 @@ import torch.nn.functional as F
 from sampo.world.velocity_net import VelocityNet
 from sampo.world.world_model import NextFrame, initial_noise
 
-
 # compiled graphs for at most this many rows (candidates x clips) use inductor's C++ wrapper
 CPP_WRAPPER_MAX_BATCH = 8
 
