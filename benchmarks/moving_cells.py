@@ -19,6 +19,10 @@ scale, averaged over the steps with any change:
 (The two error figures are ratios of sums, not means of per-step ratios, which steps with a
 tiny true change, such as jittered holds, would dominate.)
 
+``--true-coarse``: every scale is generated from the encoded *true* coarser scales
+z_{t+1}^{<s} instead of the model's own, so the finer scales' figures show what they get right
+when the coarse ones are exact (how far coarse-scale errors propagate down the pyramid).
+
 For a predictor whose motion is calibrated in the mean-squared sense the expected gain is about
 cos^2: a prediction that points only partly the right way is shrunk, so a low gain follows from
 a low cos and cannot be fixed by amplifying the motion alone (``model.action_guidance``).
@@ -47,6 +51,24 @@ from sampo.world import WorldModel
 from sampo.world.persist import apply_inference_overrides
 
 KEYS = ("cos", "gain", "cos_moving", "gain_moving")
+
+
+@torch.no_grad()
+def predict_true_coarse(model, ctx, before, chunk) -> list[torch.Tensor]:
+    """z^_{t+1}^s per scale from 2 real frames, each scale conditioned on the true coarser
+    scales of frame t+1 (``ctx`` holds frames t-1, t, t+1): ``[(B, 1, C, s, s)]``."""
+    hist = [ctx_s[:, :2] for ctx_s in ctx]
+    states = [h[:, -1] for h in model.predict_states(hist, before)]
+    history = [model.history_frames([z[:, 0], z[:, 1]]) for z in hist]
+    true_next = [z[:, 2] for z in ctx]
+    out = []
+    for s in range(len(ctx)):
+        x0 = torch.zeros_like(true_next[s]) * model.cfg.sample_temperature
+        if model.cfg.sample_temperature:
+            x0 = torch.randn_like(true_next[s]) * model.cfg.sample_temperature
+        res = model.sample_scale(x0, s, true_next[:s], history[s], states[s], chunk[:, 0])
+        out.append(res.x1.unsqueeze(1))
+    return out
 
 
 def step_stats(d: torch.Tensor, dh: torch.Tensor) -> dict[str, float] | None:
@@ -78,6 +100,8 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--split", default="test")
     ap.add_argument("--batch", type=int, default=32)
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--true-coarse", action="store_true", help="condition every scale on the "
+                    "true coarser scales (module doc)")  # fmt: skip
     ap.add_argument("--out", default=None, help="JSON to write (default: print only)")
     ap.add_argument("inference", nargs="*", metavar="model.KEY=VALUE")
     args = ap.parse_intermixed_args(argv)
@@ -97,8 +121,12 @@ def main(argv: list[str] | None = None) -> dict:
             ctx = [torch.stack([zz[t - 1 : t + 1] for t in ts]) for zz in z]
             before = torch.stack([acts[t - 1 : t] for t in ts])
             chunk = torch.stack([acts[t : t + 1] for t in ts])
-            with torch.no_grad():
-                pred = predict_chunk(model, ctx, before, chunk, seed=0)
+            if args.true_coarse:
+                three = [torch.stack([zz[t - 1 : t + 2] for t in ts]) for zz in z]
+                pred = predict_true_coarse(model, three, before, chunk)
+            else:
+                with torch.no_grad():
+                    pred = predict_chunk(model, ctx, before, chunk, seed=0)
             for s in range(len(z)):
                 cur = ctx[s][:, -1].double()
                 true = torch.stack([z[s][t + 1] for t in ts]).double() - cur
@@ -125,6 +153,7 @@ def main(argv: list[str] | None = None) -> dict:
         "command": shlex.join(["python", "benchmarks/moving_cells.py", *given]),
         "model": str(Path(args.model).resolve()),
         "inference": list(args.inference),
+        "true_coarse": args.true_coarse,
         "split": args.split,
         "per_scale": per_scale,
     }
