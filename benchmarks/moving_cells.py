@@ -2,7 +2,8 @@
 that really change and those that do not (ours; a diagnostic of issue 11).
 
 For every step t of the held-out episodes (2 real context frames, the true action a_t), the
-model predicts z^_{t+1}; per scale s the predicted change d^ = z^_{t+1} - z_t is compared with
+model predicts z^_{t+1} (the reference sampler in float32, the model's ODE steps and
+temperature); per scale s the predicted change d^ = z^_{t+1} - z_t is compared with
 the true change d = z_{t+1} - z_t on the unpooled latent cells. A cell is *moving* where its
 true change ||d_cell|| exceeds a quarter of the largest cell change of that step. Reported per
 scale, averaged over the steps with any change:
@@ -45,29 +46,29 @@ import torch.nn.functional as F
 from sampo.core.io import atomic_write_json
 from sampo.data.store import EpisodeStore
 from sampo.evaluation.eval_data import EvalData
-from sampo.evaluation.probes import predict_chunk
 from sampo.tokenizer.cache import LatentCache
 from sampo.world import WorldModel
 from sampo.world.persist import apply_inference_overrides
+from sampo.world.world_model import initial_noise
 
 KEYS = ("cos", "gain", "cos_moving", "gain_moving")
 
 
 @torch.no_grad()
-def predict_true_coarse(model, ctx, before, chunk) -> list[torch.Tensor]:
-    """z^_{t+1}^s per scale from 2 real frames, each scale conditioned on the true coarser
-    scales of frame t+1 (``ctx`` holds frames t-1, t, t+1): ``[(B, 1, C, s, s)]``."""
-    hist = [ctx_s[:, :2] for ctx_s in ctx]
+def predict_next(model, clip, before, action, true_coarse: bool, seed: int = 0):
+    """z^_{t+1}^s per scale, coarse to fine (Algorithm 2, the reference sampler in float32) from
+    the real frames t-1, t of ``clip [(B, 3, C, s, s)]`` and ``action (B, A)``; each scale is
+    conditioned on the model's own coarser scales or, with ``true_coarse``, on the true ones
+    (frame t+1 of ``clip``). ``[(B, C, s, s)]``."""
+    hist = [z[:, :2] for z in clip]
     states = [h[:, -1] for h in model.predict_states(hist, before)]
     history = [model.history_frames([z[:, 0], z[:, 1]]) for z in hist]
-    true_next = [z[:, 2] for z in ctx]
+    g = torch.Generator().manual_seed(seed)
     out = []
-    for s in range(len(ctx)):
-        x0 = torch.zeros_like(true_next[s]) * model.cfg.sample_temperature
-        if model.cfg.sample_temperature:
-            x0 = torch.randn_like(true_next[s]) * model.cfg.sample_temperature
-        res = model.sample_scale(x0, s, true_next[:s], history[s], states[s], chunk[:, 0])
-        out.append(res.x1.unsqueeze(1))
+    for s in range(len(clip)):
+        x0 = initial_noise(model.cfg, s, action.shape[0], action.device, generator=g)
+        coarse = [z[:, 2] for z in clip[:s]] if true_coarse else out
+        out.append(model.sample_scale(x0, s, coarse, history[s], states[s], action).x1)
     return out
 
 
@@ -118,19 +119,13 @@ def main(argv: list[str] | None = None) -> dict:
         ts_all = list(range(1, z[0].shape[0] - 1))
         for i in range(0, len(ts_all), args.batch):
             ts = ts_all[i : i + args.batch]
-            ctx = [torch.stack([zz[t - 1 : t + 1] for t in ts]) for zz in z]
+            clip = [torch.stack([zz[t - 1 : t + 2] for t in ts]) for zz in z]
             before = torch.stack([acts[t - 1 : t] for t in ts])
-            chunk = torch.stack([acts[t : t + 1] for t in ts])
-            if args.true_coarse:
-                three = [torch.stack([zz[t - 1 : t + 2] for t in ts]) for zz in z]
-                pred = predict_true_coarse(model, three, before, chunk)
-            else:
-                with torch.no_grad():
-                    pred = predict_chunk(model, ctx, before, chunk, seed=0)
+            pred = predict_next(model, clip, before, acts[ts], args.true_coarse)
             for s in range(len(z)):
-                cur = ctx[s][:, -1].double()
+                cur = clip[s][:, 1].double()
                 true = torch.stack([z[s][t + 1] for t in ts]).double() - cur
-                guess = pred[s][:, 0].double() - cur
+                guess = pred[s].double() - cur
                 for b in range(len(ts)):
                     r = step_stats(true[b], guess[b])
                     if r is not None:

@@ -103,6 +103,15 @@ def test_inference_options_reach_the_model_and_bad_ones_are_refused(
     base = ["--data", str(data), "--episode", "1", "--steps", "3", "--out"]
     rc = main(["rollout", str(ckpt), "model.action_guidance=0", *base, str(tmp_path / "c.mp4")])
     assert rc == 0 and loaded[-1][0].cfg.action_guidance == 0.0
+    # anywhere after CHECKPOINT, also after other options; each one is applied
+    rc = main(["rollout", str(ckpt), "model.action_guidance=3", *base, str(tmp_path / "e.mp4"),
+               "model.sample_temperature=0.5"])  # fmt: skip
+    assert rc == 0 and loaded[-1][0].cfg.action_guidance == 3.0
+    assert loaded[-1][0].cfg.sample_temperature == 0.5
+    # a command whose CHECKPOINT is required does not take an option in its place
+    rc = main(["simulate", "model.action_guidance=2", "--out", str(tmp_path / "sim")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "CHECKPOINT is required" in err
     for bad, named in (
         ("model.renderer_dim=8", "renderer_dim"),
         ("action_guidance=2", "model.KEY"),

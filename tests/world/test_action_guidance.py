@@ -90,15 +90,25 @@ def test_a_saved_model_without_the_key_loads_unguided(tmp_path):
     path = tmp_path / "world_model.json"
     meta = json.loads(path.read_text())
     meta["config"].pop("action_guidance")
+    meta["config"].pop("action_guidance_scales")
     path.write_text(json.dumps(meta))
-    assert WorldModel.from_pretrained(tmp_path).cfg.action_guidance == 1.0
+    loaded = WorldModel.from_pretrained(tmp_path).cfg
+    assert loaded.action_guidance == 1.0 and loaded.action_guidance_scales == []
 
 
-def test_action_free_models_ignore_guidance():
-    model = _model(action_conditioned=False, action_guidance=2.0)
+def test_action_free_models_and_the_noop_action_are_unchanged_by_guidance():
+    model = _model(action_conditioned=False)
     lat = pyramid(1, TC, model.cfg.latent_channels, seed=5)
-    out = model.rollout([z for z in lat], None, horizon=2, seed=0, decode=False).latents
-    assert all(torch.isfinite(z).all() for z in out)
+    plain = model.rollout(list(lat), None, horizon=2, seed=0, decode=False).latents
+    model.cfg.action_guidance = 2.0
+    guided = model.rollout(list(lat), None, horizon=2, seed=0, decode=False).latents
+    assert all(torch.equal(x, y) for x, y in zip(plain, guided))
+    model = _model()
+    null = torch.zeros(1, 2)
+    assert all(
+        torch.equal(x, y)
+        for x, y in zip(_next(_set(model, 1.0), null), _next(_set(model, 3.0), null))
+    )
 
 
 def test_guidance_on_chosen_scales_leaves_the_others_unguided():

@@ -72,10 +72,12 @@ def main(argv: list[str] | None = None) -> int:
     # key=value overrides may stand anywhere after the command, also after options
     args, extra = parser.parse_known_args(argv)
     stray = [x for x in extra if x.startswith("-") or "=" not in x]
-    if stray or (extra and not hasattr(args, "overrides")):
+    # config overrides, or the model.KEY=VALUE inference options of the commands that load a model
+    target = next((k for k in ("overrides", "inference") if hasattr(args, k)), None)
+    if stray or (extra and target is None):
         parser.error(f"unrecognized arguments: {' '.join(stray or extra)}")
     if extra:
-        args.overrides = list(args.overrides or []) + extra
+        setattr(args, target, list(getattr(args, target) or []) + extra)
     if not getattr(args, "func", None):
         parser.print_help()
         return 2

@@ -141,7 +141,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
                         ode_steps=args.ode_steps, batch=args.batch, videos=args.videos,
                         agent_source=args.agent_source,
                         imagined_score=args.imagined_score,
-                        inference=inference_overrides(args))  # fmt: skip
+                        inference=inference_overrides(args, checkpoint_optional=False))  # fmt: skip
     if args.policies:
         cfg.policies = list(args.policies)
     r = simulate(args.checkpoint, args.data, args.out, cfg, progress=not args.quiet)
@@ -165,13 +165,14 @@ def cmd_plan(args: argparse.Namespace) -> int:
     samples, horizon, replan = args.samples, args.horizon, args.replan
     if args.vp2:
         samples, horizon, replan = 200, 10, 1
+    inference = inference_overrides(args, checkpoint_optional=False)
     cfg = PlanEvalConfig(planner=args.planner, episodes=args.episodes, steps=args.steps,
                          samples=samples, horizon=horizon, iterations=args.iterations,
                          replan_every=replan, execute=args.execute, objective=args.objective,
                          plan_ode_steps=args.plan_ode_steps, context=args.context,
                          oracle_samples=args.oracle_samples,
                          oracle_iterations=args.oracle_iterations, methods=args.methods,
-                         seed=args.seed, inference=inference_overrides(args))  # fmt: skip
+                         seed=args.seed, inference=inference)  # fmt: skip
     r = plan(args.checkpoint, args.data, args.out, cfg, progress=not args.quiet)
     for m in args.methods:
         s = r[m]

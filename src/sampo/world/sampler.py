@@ -62,7 +62,7 @@ class FastSampler:
         r = model.renderer
         self._model, self.renderer, self.dtype = weakref.ref(model), r, dtype
         self.net = VelocityNet(r, dtype, fused and dtype == torch.bfloat16).eval()
-        self.compile, self._compiled = compile, None
+        self.compile, self._compiled, self._cpp_ok = compile, None, True
         self._rot: dict = {}
         self.key = _key(model)
 
@@ -124,27 +124,36 @@ class FastSampler:
         return self.net(*args)
 
     def _run_compiled(self, args):
+        # small CPU batches are bound by the per-kernel launch cost of inductor's Python
+        # wrapper; its C++ wrapper cuts it (docs/speed.md: about 1.35x at batch 1, slower at 200)
+        x = args[0]
+        cpp = self._cpp_ok and x.device.type == "cpu" and x.shape[0] <= CPP_WRAPPER_MAX_BATCH
         try:
-            if self._compiled is None:
-                import torch._dynamo
-
-                cfg = torch._dynamo.config
-                for name in ("recompile_limit", "cache_size_limit"):
-                    if hasattr(cfg, name):
-                        setattr(cfg, name, max(getattr(cfg, name), 64))
-                self._compiled = torch.compile(self.net, dynamic=False)
-            import torch._inductor.config as inductor_config
-
-            # small batches are bound by the per-kernel launch cost of inductor's Python
-            # wrapper; its C++ wrapper cuts it (docs/speed.md: 1.35x at batch 1, slower at 200)
-            small = args[0].shape[0] <= CPP_WRAPPER_MAX_BATCH
-            with inductor_config.patch(freezing=True, cpp_wrapper=small):
-                return self._compiled(*args)
-        except Exception as exc:  # no compiler, unsupported build: fall back to eager
+            return self._compiled_call(args, cpp)
+        except Exception as exc:  # no compiler, unsupported build: the Python wrapper, else eager
+            if cpp:
+                self._cpp_ok = False
+                warnings.warn(f"inductor's C++ wrapper failed ({exc!r:.200}); using its Python "
+                              "wrapper", stacklevel=2)  # fmt: skip
+                return self._run_compiled(args)
             msg = f"torch.compile of the renderer failed ({exc!r:.200}); running eagerly"
             warnings.warn(msg, stacklevel=2)
             self.compile = False
             return None
+
+    def _compiled_call(self, args, cpp: bool):
+        if self._compiled is None:
+            import torch._dynamo
+
+            cfg = torch._dynamo.config
+            for name in ("recompile_limit", "cache_size_limit"):
+                if hasattr(cfg, name):
+                    setattr(cfg, name, max(getattr(cfg, name), 64))
+            self._compiled = torch.compile(self.net, dynamic=False)
+        import torch._inductor.config as inductor_config
+
+        with inductor_config.patch(freezing=True, cpp_wrapper=cpp):
+            return self._compiled(*args)
 
     # ------------------------------------------------------------------ one frame
     def sample_next(self, states, history, action, noise=None, generator=None, steps=None,

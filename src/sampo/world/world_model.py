@@ -189,10 +189,12 @@ class WorldModel(nn.Module):
     def guidance_plan(self, ctx, planner_state, action, scale: int):
         """The renderer's plan under the no-op action a_null = 0 where action guidance is on
         (``cfg.action_guidance != 1``, eval mode, an action given, ``scale`` among
-        ``cfg.action_guidance_scales`` or that list empty), else None."""
+        ``cfg.action_guidance_scales`` or that list empty), else None. Only the sampled velocity
+        is guided: the drift / control split returned for the ACVF diagnostics stays the
+        unguided network's."""
         cfg = self.cfg
-        if self.training or action is None or cfg.action_guidance == 1.0:
-            return None
+        if self.training or action is None or cfg.action_guidance == 1.0 or not action.any():
+            return None  # (with a = a_null the guided velocity is the plain one)
         if cfg.action_guidance_scales and scale not in cfg.action_guidance_scales:
             return None
         null = torch.zeros_like(action)

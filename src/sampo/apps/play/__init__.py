@@ -29,7 +29,8 @@ def load_play_world(checkpoint=None, data=None, ode_steps=None, dtype=None,
     ckpt = resolve_checkpoint(checkpoint)
     model, tok = load_world(ckpt, inference=inference)
     card_path = Path(ckpt) / CARD_FILE
-    if not ode_steps and card_path.exists():  # a shipped model's measured play setting
+    given = any(str(i).startswith("model.ode_steps") for i in inference)
+    if not ode_steps and not given and card_path.exists():  # a shipped model's play setting
         ode_steps = ((read_json(card_path, "model card") or {}).get("play") or {}).get("ode_steps")
     info = read_dataset_info(ckpt if (Path(ckpt) / "world_model.json").exists() else ckpt / "model")
     store = EpisodeStore.open(data) if data else None
