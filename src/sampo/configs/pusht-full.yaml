@@ -1,9 +1,12 @@
 # PushT 64x64 for users who have the time: the quickstart pipeline with more data and longer
 # training (the world model's budget is 90 min on a 2-core CPU). Everything not listed here is as
-# in pusht-quick.yaml, whose comments explain each choice. NOT YET MEASURED end to end on this
-# project's machine (issue 11's pusht-full targets: CF Acc >= 95 %, AA_cos >= 0.8, action gain
-# 0.9-1.1, block displacement gain >= 0.8, No-op Res <= 2 %); run it with
+# in pusht-quick.yaml, whose comments explain each choice. Run it with
 #   sampo quickstart --out runs/full --preset pusht-full
+# Measured once (docs/results.md, "pusht-full, first run"; its data and world model with the
+# quickstart's 14-minute tokenizer, 1 thread, 5,079 steps): CF Acc 85.9 %, AA_cos 0.413, action
+# gain 0.259, block 8-step gain 0.343, No-op Res 0.22 %, FVD 314, against issue 11's targets
+# CF Acc >= 95 %, AA_cos >= 0.8, gain 0.9-1.1, block gain >= 0.8, No-op Res <= 2 %: only the last
+# reached. In that run the reward head collapsed to the mean at step ~1,000 (lr 4.7e-3).
 collect:
   episodes: 200
   steps: 100
