@@ -191,3 +191,28 @@ def test_a_bf16_residual_stream_stays_within_the_fused_bound():
     scale = max(float(x.abs().max()) for x in ref.latents)
     assert _gap(ref, bf16_stream) < 0.05 * scale
     assert not all(torch.equal(x, y) for x, y in zip(fused.latents, bf16_stream.latents))
+
+
+def test_a_failing_cpp_wrapper_falls_back_to_the_python_wrapper(monkeypatch):
+    """Small CPU batches compile with inductor's C++ wrapper; where that fails, the Python wrapper
+    is used from then on (compilation stays on), not eager mode."""
+    from sampo.world import sampler as sampler_mod
+
+    model = _model()
+    calls = []
+
+    def fake(self, args, cpp):
+        calls.append(cpp)
+        if cpp:
+            raise RuntimeError("no C++ toolchain")
+        return self.net(*args)
+
+    monkeypatch.setattr(sampler_mod.FastSampler, "_compiled_call", fake)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        ref, fast = _rollouts(model, "bfloat16", compile=True)
+    assert calls[:2] == [True, False] and not any(calls[1:])
+    assert any("C++ wrapper failed" in str(w.message) for w in caught)
+    assert not any("running eagerly" in str(w.message) for w in caught)
+    assert sampler_for(model, torch.bfloat16, compile=True).compile
+    assert all(torch.equal(x, y) for x, y in zip(ref.latents, fast.latents))
