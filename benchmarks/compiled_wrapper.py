@@ -23,13 +23,16 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).parent))
-from speed_common import issue_config, load_average, machine, timed, tune_malloc  # noqa: E402
+from speed_common import (  # noqa: E402
+    issue_rollout_inputs,
+    load_average,
+    machine,
+    timed,
+    tune_malloc,
+)
 
 import sampo.world.sampler as sampler  # noqa: E402
 from sampo.core.io import atomic_write_json, read_json  # noqa: E402
-from sampo.tokenizer.autoencoder import Tokenizer  # noqa: E402
-from sampo.tokenizer.config import TokenizerConfig  # noqa: E402
-from sampo.world import WorldModel  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -51,14 +54,7 @@ def main(argv: list[str] | None = None) -> dict:
     if args.max_autotune:
         inductor_config.max_autotune = True
         inductor_config.max_autotune_gemm_backends = "CPP,ATEN"
-    torch.manual_seed(0)
-    cfg = issue_config()
-    model = WorldModel(cfg).eval()
-    tok = Tokenizer(TokenizerConfig(latent_channels=cfg.latent_channels)).eval()
-    g = torch.Generator().manual_seed(0)
-    frames = torch.randint(0, 256, (1, 2, 64, 64, 3), dtype=torch.uint8, generator=g)
-    ctx = torch.rand(1, 1, cfg.action_dim, generator=g) * 2 - 1
-    plan = torch.rand(args.batch, args.horizon, cfg.action_dim, generator=g) * 2 - 1
+    model, tok, frames, ctx, plan = issue_rollout_inputs(args.batch, args.horizon)
     decode = args.batch == 1
 
     def run(h):

@@ -19,12 +19,9 @@ import torch
 from torch.profiler import ProfilerActivity, profile
 
 sys.path.insert(0, str(Path(__file__).parent))
-from speed_common import issue_config, load_average, machine, tune_malloc  # noqa: E402
+from speed_common import issue_rollout_inputs, load_average, machine, tune_malloc  # noqa: E402
 
 from sampo.core.io import atomic_write_json  # noqa: E402
-from sampo.tokenizer.autoencoder import Tokenizer  # noqa: E402
-from sampo.tokenizer.config import TokenizerConfig  # noqa: E402
-from sampo.world import WorldModel  # noqa: E402
 
 RESULTS = Path(__file__).parent / "results"
 
@@ -46,14 +43,7 @@ def main(argv: list[str] | None = None) -> dict:
     command = shlex.join(["python", "benchmarks/profile_rollout.py", *given])
     torch.set_num_threads(args.threads)
     malloc = tune_malloc()
-    torch.manual_seed(0)
-    cfg = issue_config()
-    model = WorldModel(cfg).eval()
-    tokenizer = Tokenizer(TokenizerConfig(latent_channels=cfg.latent_channels)).eval()
-    g = torch.Generator().manual_seed(0)
-    frames = torch.randint(0, 256, (1, 2, 64, 64, 3), dtype=torch.uint8, generator=g)
-    ctx_act = torch.rand(1, 1, cfg.action_dim, generator=g) * 2 - 1
-    plan = torch.rand(args.batch, args.horizon, cfg.action_dim, generator=g) * 2 - 1
+    model, tokenizer, frames, ctx_act, plan = issue_rollout_inputs(args.batch, args.horizon)
     kw = dict(fast=args.path != "reference", fused=args.path == "fused")
 
     def run(h):

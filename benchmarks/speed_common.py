@@ -41,6 +41,26 @@ def issue_config(**overrides) -> WorldModelConfig:
     return WorldModelConfig(**{**ISSUE_CONFIG, **overrides})
 
 
+def issue_rollout_inputs(batch: int, horizon: int, seed: int = 0):
+    """A random-weight world model of issue 13's configuration, a matching tokenizer and the
+    inputs of one rollout: 2 random context frames (1, 2, 64, 64, 3) uint8, the action between
+    them (1, 1, A) and ``batch`` action plans (batch, horizon, A), all centred in [-1, 1].
+    Returns ``(model, tokenizer, frames, context_actions, plan)``."""
+    from sampo.tokenizer.autoencoder import Tokenizer
+    from sampo.tokenizer.config import TokenizerConfig
+    from sampo.world import WorldModel
+
+    torch.manual_seed(seed)
+    cfg = issue_config()
+    model = WorldModel(cfg).eval()
+    tokenizer = Tokenizer(TokenizerConfig(latent_channels=cfg.latent_channels)).eval()
+    g = torch.Generator().manual_seed(seed)
+    frames = torch.randint(0, 256, (1, 2, 64, 64, 3), dtype=torch.uint8, generator=g)
+    context_actions = torch.rand(1, 1, cfg.action_dim, generator=g) * 2 - 1
+    plan = torch.rand(batch, horizon, cfg.action_dim, generator=g) * 2 - 1
+    return model, tokenizer, frames, context_actions, plan
+
+
 def load_average() -> list[float]:
     try:
         return [round(x, 2) for x in os.getloadavg()]

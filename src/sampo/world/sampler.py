@@ -35,7 +35,7 @@ import torch
 import torch.nn.functional as F
 
 from sampo.world.velocity_net import VelocityNet
-from sampo.world.world_model import NextFrame, initial_noise
+from sampo.world.world_model import NextFrame, guided_velocity, initial_noise
 
 # compiled graphs for at most this many rows (candidates x clips) use inductor's C++ wrapper
 CPP_WRAPPER_MAX_BATCH = 8
@@ -194,8 +194,7 @@ class FastSampler:
         def field(x, i):
             v, d, c = self.velocity(x, plan, table[i])
             if null is not None:
-                v0 = self.velocity(x, null, null_table[i])[0]
-                v = v0 + w * (v - v0)
+                v = guided_velocity(v, self.velocity(x, null, null_table[i])[0], w)
             return v, d, c
 
         x, d_acc, c_acc = x0.float(), None, None

@@ -44,6 +44,11 @@ def initial_noise(cfg, s: int, b: int, dev, noise=None, generator=None) -> torch
     return cfg.sample_temperature * x0 if cfg.sample_temperature != 1.0 else x0
 
 
+def guided_velocity(v: torch.Tensor, v_null: torch.Tensor, w: float) -> torch.Tensor:
+    """Action guidance (ours, ``cfg.action_guidance``): ``v(a_null) + w (v(a) - v(a_null))``."""
+    return v_null + w * (v - v_null)
+
+
 class WorldModel(nn.Module):
     def __init__(self, cfg: WorldModelConfig) -> None:
         super().__init__()
@@ -175,9 +180,10 @@ class WorldModel(nn.Module):
             out = self.renderer.velocity([x], tau.view(-1, 1), plan)
             d, c = out.drift_velocity, out.control_residual
             v = out.velocity[0]
-            if null is not None:  # action guidance: v(a_null) + w (v(a) - v(a_null))
-                v0 = self.renderer.velocity([x], tau.view(-1, 1), null).velocity[0]
-                v = v0 + w * (v - v0)
+            if null is not None:
+                v = guided_velocity(
+                    v, self.renderer.velocity([x], tau.view(-1, 1), null).velocity[0], w
+                )
             if guide is not None:
                 v = rectify_velocity(v, x, tau, target, strength)
             return v, None if d is None else d[0], None if c is None else c[0]
