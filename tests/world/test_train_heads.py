@@ -51,6 +51,28 @@ def test_heads_train_on_their_labels_and_the_run_records_the_state_statistics(wo
     np.testing.assert_allclose(saved["std"], want.std, rtol=1e-6)
 
 
+def test_the_heads_train_at_their_own_fraction_of_the_learning_rate(world):
+    """``model.head_lr_scale`` (ours): every head parameter, and only those, sits in an optimiser
+    group at scale * train.lr (the reward head's encoder died at the full rate of a long run)."""
+    from sampo.engine import checkpoint as ckpt
+
+    cfg = load_world_config(None, [*TINY, *HEADS, "train.lr=0.004", "model.head_lr_scale=0.25"])
+    train_world_model(world / "task", world / "run-lr", world / "tok", cfg)
+    last = world / "run-lr" / "final"  # the finished run's checkpoint
+    saved = ckpt.load_torch(last, "optimizer.pt")["optimizer"]
+    model = tiny_model(*[h.removeprefix("model.") for h in HEADS])
+    heads = sorted(tuple(p.shape) for n, p in model.named_parameters() if n.startswith("heads."))
+    others = sorted(
+        tuple(p.shape) for n, p in model.named_parameters() if not n.startswith("heads.")
+    )
+    by_rate = {}
+    for g in saved["param_groups"]:  # a saved group holds ids; their Adam moments give the shapes
+        shapes = [tuple(saved["state"][i]["exp_avg"].shape) for i in g["params"]]
+        by_rate.setdefault(round(g["initial_lr"], 9), []).extend(shapes)
+    assert sorted(by_rate) == [0.001, 0.004]
+    assert sorted(by_rate[0.001]) == heads and sorted(by_rate[0.004]) == others
+
+
 def test_the_proprio_head_learns_the_normalised_state(world):
     store = EpisodeStore.open(world / "task")
     norm = StateNormalizer.from_store(store, "train")

@@ -6,7 +6,9 @@
 # quickstart's 14-minute tokenizer, 1 thread, 5,079 steps): CF Acc 85.9 %, AA_cos 0.413, action
 # gain 0.259, block 8-step gain 0.343, No-op Res 0.22 %, FVD 314, against issue 11's targets
 # CF Acc >= 95 %, AA_cos >= 0.8, gain 0.9-1.1, block gain >= 0.8, No-op Res <= 2 %: only the last
-# reached. In that run the reward head collapsed to the mean at step ~1,000 (lr 4.7e-3).
+# reached. In that run the reward head collapsed to the mean at step ~1,000 (lr 4.7e-3); the
+# heads now train at model.head_lr_scale = 0.1 of the rate, which a rerun of its first 1,500
+# steps showed keeps the head alive (held-out reward MSE 0.0005 against 0.029 at the full rate).
 collect:
   episodes: 200
   steps: 100

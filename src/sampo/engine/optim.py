@@ -2,13 +2,15 @@
 
 Weight decay applies to weight matrices and kernels (tensors with >= 2 dimensions); biases, norm
 gains and other vectors are not decayed. Frozen parameters (``requires_grad=False``, e.g. a
-frozen tokenizer inside the world model) are left out of the optimiser.
+frozen tokenizer inside the world model) are left out of the optimiser. ``lr_scales`` gives a
+module (a parameter-name prefix such as ``"heads."``) its own learning rate, ``scale * lr``,
+under the same schedule (ours; the world model's task heads use it, see ``head_lr_scale``).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 
 import torch
 from torch import nn
@@ -31,18 +33,27 @@ def lr_factor(step: float, warmup_steps: int, total_steps: int, min_ratio: float
     return min_ratio + (1.0 - min_ratio) * 0.5 * (1.0 + math.cos(math.pi * progress))
 
 
-def build_adamw(model: nn.Module, cfg: TrainConfig) -> torch.optim.Optimizer:
-    decay, no_decay = [], []
-    for p in model.parameters():
+def build_adamw(
+    model: nn.Module, cfg: TrainConfig, lr_scales: Mapping[str, float] | None = None
+) -> torch.optim.Optimizer:
+    scales = dict(lr_scales or {})
+    for prefix, scale in scales.items():
+        if not (math.isfinite(scale) and scale > 0):
+            raise ValueError(f"learning-rate scale of {prefix!r} must be > 0, got {scale}")
+    buckets: dict[tuple[float, bool], list[nn.Parameter]] = {}
+    for name, p in model.named_parameters():
         if p.requires_grad:
-            (decay if p.dim() >= 2 else no_decay).append(p)
-    if not decay and not no_decay:
+            scale = next((v for k, v in scales.items() if name.startswith(k)), 1.0)
+            buckets.setdefault((scale, p.dim() >= 2), []).append(p)
+    if not buckets:
         raise ValueError("the model has no trainable parameters (all have requires_grad=False)")
+    # the default-rate groups first (decayed, then not): the layout of runs without scales
+    order = sorted(buckets, key=lambda key: (key[0] != 1.0, not key[1]))
     groups = [
-        {"params": decay, "weight_decay": cfg.weight_decay},
-        {"params": no_decay, "weight_decay": 0.0},
-    ]
-    groups = [g for g in groups if g["params"]]
+        {"params": buckets[key], "lr": cfg.lr * key[0],
+         "weight_decay": cfg.weight_decay if key[1] else 0.0}
+        for key in order
+    ]  # fmt: skip
     return torch.optim.AdamW(groups, lr=cfg.lr, betas=(cfg.betas[0], cfg.betas[1]))
 
 

@@ -143,6 +143,11 @@ class WorldModelConfig:
     lambda_success: float = 1.0
     lambda_proprio: float = 1.0
     head_hidden: int = 128
+    # the heads' learning rate is head_lr_scale * train.lr (ours): at the world model's rate
+    # (5e-3 in pusht-full) Adam's first large gradient after a long converged stretch killed
+    # every SiLU unit of the reward head's encoder (it then predicted the mean coverage); a run
+    # started before this option resumes with head_lr_scale=1 (its optimiser groups)
+    head_lr_scale: float = 0.1
 
     # ------------------------------------------------------------------ derived values
     @property
@@ -204,6 +209,7 @@ class WorldModelConfig:
         need(self.gamma_max > 0, "gamma_max", "must be > 0")
         need(self.acvf_eta_scale > 0, "acvf_eta_scale", "must be > 0")
         need(self.sample_temperature >= 0, "sample_temperature", "must be >= 0")
+        need(self.head_lr_scale > 0, "head_lr_scale", "must be > 0")
         need(self.action_guidance >= 0, "action_guidance", "must be >= 0 (1 = off)")
         need(
             all(0 <= k < self.num_scales for k in self.action_guidance_scales),

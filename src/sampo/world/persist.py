@@ -51,7 +51,11 @@ def save_pretrained(model, directory, tokenizer=None, tokenizer_ref=None) -> Pat
 
 # Config fields added after the first saved models that only shape the training loss: a file
 # written before them loads with the value that reproduces how it was trained.
-TRAINING_ONLY_ADDED: dict[str, object] = {"coarse_noise": 0.0, "flow_motion_weight": 0.0}
+TRAINING_ONLY_ADDED: dict[str, object] = {
+    "coarse_noise": 0.0,
+    "flow_motion_weight": 0.0,
+    "head_lr_scale": 1.0,
+}
 # Inference options added since: a file written before them samples as it always did (off).
 INFERENCE_ADDED: dict[str, object] = {
     "rectification": False,

@@ -17,6 +17,7 @@ tokenizer bundled.
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field, replace
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -31,6 +32,7 @@ from sampo.data.windows import WindowDataset
 from sampo.engine import checkpoint as ckpt
 from sampo.engine.config import TrainConfig
 from sampo.engine.objective import Objective
+from sampo.engine.optim import build_adamw
 from sampo.engine.state import StepState, TrainResult
 from sampo.engine.trainer import Trainer
 from sampo.tokenizer.frames import check_store_fits
@@ -277,6 +279,7 @@ def train_world_model(
         eval_fn=eval_fn,
         sample_fn=sample_fn,
         schedule_fn=lambda step: rollout_state(step, ro, cfg.train.seed),
+        optimizer_fn=partial(build_adamw, lr_scales={"heads.": cfg.model.head_lr_scale}),
         extra_config={
             "model": asdict(cfg.model),
             "rollout": asdict(ro),
