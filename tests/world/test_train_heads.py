@@ -73,6 +73,20 @@ def test_the_heads_train_at_their_own_fraction_of_the_learning_rate(world):
     assert sorted(by_rate[0.001]) == heads and sorted(by_rate[0.004]) == others
 
 
+def test_a_run_begun_at_other_head_rates_resumes_only_with_them(world):
+    """Optimiser groups differ when the heads' rate scale changes (e.g. a run begun before
+    ``head_lr_scale`` existed, at scale 1): the resume is refused with the fix in the message,
+    and the run's own scale resumes it."""
+    run = world / "run-old"
+    old = load_world_config(None, [*TINY, *HEADS, "model.head_lr_scale=1"])
+    train_world_model(world / "task", run, world / "tok", old)
+    longer = [*TINY, *HEADS, "train.steps=5"]
+    with pytest.raises(ValueError, match=r"optimizer\.pt: does not fit.*model\.head_lr_scale=1"):
+        train_world_model(world / "task", run, world / "tok", load_world_config(None, longer))
+    cfg = load_world_config(None, [*longer, "model.head_lr_scale=1"])
+    assert train_world_model(world / "task", run, world / "tok", cfg).status == "completed"
+
+
 def test_the_proprio_head_learns_the_normalised_state(world):
     store = EpisodeStore.open(world / "task")
     norm = StateNormalizer.from_store(store, "train")

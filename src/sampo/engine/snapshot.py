@@ -75,7 +75,14 @@ def restore(tr: Trainer, path: Path, stream: BatchStream) -> None:
             tr.optimizer.load_state_dict(opt["optimizer"])
         tr.scheduler.load_state_dict(opt["scheduler"])
     except (ValueError, KeyError, RuntimeError) as exc:
-        raise ValueError(f"{path / 'optimizer.pt'}: does not fit this model: {exc}") from exc
+        hint = ""
+        if "parameter group" in str(exc):
+            hint = (
+                "; the optimiser's groups changed since the run began: resume with its "
+                "learning-rate scales (a world model run begun before model.head_lr_scale "
+                "existed: model.head_lr_scale=1)"
+            )
+        raise ValueError(f"{path / 'optimizer.pt'}: does not fit this model: {exc}{hint}") from exc
     if tr.ema is not None:
         if (path / "ema.safetensors").exists():
             ckpt.load_weights(tr.ema.model, path, ema=True)
