@@ -63,6 +63,14 @@ def test_a_scaled_module_moves_by_its_scale_under_adam():
     assert body == pytest.approx(1e-2, rel=1e-3) and head == pytest.approx(1e-3, rel=1e-3)
 
 
+def test_the_longest_matching_prefix_sets_the_scale():
+    net, cfg = Net(), TrainConfig(lr=1.0)
+    opt = build_adamw(net, cfg, lr_scales={"heads.": 0.1, "heads.0.weight": 0.5})
+    assert _lr_of(opt, net.heads[0].weight) == pytest.approx(0.5)
+    assert _lr_of(opt, net.heads[0].bias) == pytest.approx(0.1)
+    assert _lr_of(opt, net.body.weight) == pytest.approx(1.0)
+
+
 @pytest.mark.parametrize("scale", [0.0, -1.0, float("nan")])
 def test_a_bad_scale_is_refused_by_name(scale):
     with pytest.raises(ValueError, match="'heads.'"):

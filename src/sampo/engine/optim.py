@@ -43,7 +43,8 @@ def build_adamw(
     buckets: dict[tuple[float, bool], list[nn.Parameter]] = {}
     for name, p in model.named_parameters():
         if p.requires_grad:
-            scale = next((v for k, v in scales.items() if name.startswith(k)), 1.0)
+            match = max((k for k in scales if name.startswith(k)), key=len, default=None)
+            scale = 1.0 if match is None else scales[match]  # the longest prefix wins
             buckets.setdefault((scale, p.dim() >= 2), []).append(p)
     if not buckets:
         raise ValueError("the model has no trainable parameters (all have requires_grad=False)")

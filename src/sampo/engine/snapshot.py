@@ -57,6 +57,26 @@ def save(tr: Trainer, target: Path, stream: BatchStream) -> None:
     tr.accelerator.wait_for_everyone()
 
 
+def check_group_rates(path: Path, saved: dict, optimizer) -> None:
+    """Refuse a resume whose optimiser groups run at other relative rates than the saved ones
+    (``build_adamw``'s ``lr_scales``, e.g. a changed ``model.head_lr_scale``): loading would
+    silently bring back the saved rates."""
+    groups = saved.get("param_groups") if isinstance(saved, dict) else None
+    if not groups or not all(isinstance(g, dict) and "initial_lr" in g for g in groups):
+        return  # a layout without per-group rates (FSDP's): nothing to compare here
+    if len(groups) != len(optimizer.param_groups):
+        return  # the loader names this mismatch
+    old = [g["initial_lr"] / groups[0]["initial_lr"] for g in groups]
+    new = [g["initial_lr"] / optimizer.param_groups[0]["initial_lr"] for g in optimizer.param_groups]
+    if any(abs(a - b) > 1e-6 * max(abs(a), abs(b)) for a, b in zip(old, new)):
+        raise ValueError(
+            f"{path / 'optimizer.pt'}: the run's optimiser groups train at rates "
+            f"{[round(r, 6) for r in old]} of the base rate, this configuration at "
+            f"{[round(r, 6) for r in new]}: resume with the run's learning-rate scales (e.g. "
+            "its model.head_lr_scale), or start a new run"
+        )
+
+
 def restore(tr: Trainer, path: Path, stream: BatchStream) -> None:
     """Optimiser, scheduler, EMA, RNG and data position (the weights are loaded earlier)."""
     state = ckpt.read_state(path)
@@ -68,6 +88,7 @@ def restore(tr: Trainer, path: Path, stream: BatchStream) -> None:
             f"train.distributed={saved_as}"
         )
     opt = ckpt.load_torch(path, "optimizer.pt")
+    check_group_rates(path, opt["optimizer"], tr.optimizer)
     try:
         if tr.sharded:
             fsdp.load_optimizer_state(tr.wrapped, tr.optimizer, opt["optimizer"])
