@@ -66,8 +66,9 @@ def check_group_rates(path: Path, saved: dict, optimizer) -> None:
         return  # a layout without per-group rates (FSDP's): nothing to compare here
     if len(groups) != len(optimizer.param_groups):
         return  # the loader names this mismatch
+    now = optimizer.param_groups
     old = [g["initial_lr"] / groups[0]["initial_lr"] for g in groups]
-    new = [g["initial_lr"] / optimizer.param_groups[0]["initial_lr"] for g in optimizer.param_groups]
+    new = [g["initial_lr"] / now[0]["initial_lr"] for g in now]
     if any(abs(a - b) > 1e-6 * max(abs(a), abs(b)) for a, b in zip(old, new)):
         raise ValueError(
             f"{path / 'optimizer.pt'}: the run's optimiser groups train at rates "
