@@ -58,8 +58,8 @@ def test_a_scaled_module_moves_by_its_scale_under_adam():
     opt = build_adamw(net, cfg, lr_scales={"heads.": 0.1})
     net.heads(net.body(torch.randn(8, 4))).pow(2).mean().backward()
     opt.step()
-    body = float((net.body.weight - before["body.weight"]).abs().max())
-    head = float((net.heads[0].weight - before["heads.0.weight"]).abs().max())
+    body = float((net.body.weight.detach() - before["body.weight"]).abs().max())
+    head = float((net.heads[0].weight.detach() - before["heads.0.weight"]).abs().max())
     assert body == pytest.approx(1e-2, rel=1e-3) and head == pytest.approx(1e-3, rel=1e-3)
 
 

@@ -84,7 +84,8 @@ def test_a_run_begun_at_other_head_rates_resumes_only_with_them(world):
     with pytest.raises(ValueError, match=r"optimizer\.pt: does not fit.*model\.head_lr_scale=1"):
         train_world_model(world / "task", run, world / "tok", load_world_config(None, longer))
     cfg = load_world_config(None, [*longer, "model.head_lr_scale=1"])
-    assert train_world_model(world / "task", run, world / "tok", cfg).status == "completed"
+    with pytest.warns(RuntimeWarning, match="resuming with changed settings: train.steps"):
+        assert train_world_model(world / "task", run, world / "tok", cfg).status == "completed"
     # same groups, other rates: loading would bring back the saved rates, so it is refused
     other = load_world_config(None, [*TINY, *HEADS, "train.steps=7", "model.head_lr_scale=0.5"])
     run2 = world / "run-rate"
