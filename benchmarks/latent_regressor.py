@@ -71,7 +71,7 @@ def transitions(store, cache, split: str, scales: list[int]):
     zs, acts, cur, nxt = [], [], [], []
     for ep in ed.episodes:
         z = ed.latents(ep)[-1].float()  # the base latent, (T, C, s, s)
-        a = torch.from_numpy(ed.normalizer.center(np.asarray(store.episode(ep).actions))).float()
+        a = ed.actions(ep)
         ts = range(1, z.shape[0] - 1)
         zs += [torch.cat([z[t - 1], z[t]]) for t in ts]
         acts += [a[t] for t in ts]

@@ -114,8 +114,7 @@ def main(argv: list[str] | None = None) -> dict:
     rows: list[list[dict]] = [[] for _ in model.cfg.scales]
     for ep in ed.episodes:
         z = ed.latents(ep)
-        acts = np.asarray(store.episode(ep).actions)
-        acts = torch.from_numpy(ed.normalizer.center(acts)).float()
+        acts = ed.actions(ep)
         ts_all = list(range(1, z[0].shape[0] - 1))
         for i in range(0, len(ts_all), args.batch):
             ts = ts_all[i : i + args.batch]

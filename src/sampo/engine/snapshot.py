@@ -58,15 +58,20 @@ def save(tr: Trainer, target: Path, stream: BatchStream) -> None:
 
 
 def check_group_rates(path: Path, saved: dict, optimizer) -> None:
-    """Refuse a resume whose optimiser groups run at other relative rates than the saved ones
-    (``build_adamw``'s ``lr_scales``, e.g. a changed ``model.head_lr_scale``): loading would
-    silently bring back the saved rates."""
+    """Refuse a resume whose optimiser groups differ from the saved ones in number or in their
+    relative rates (``build_adamw``'s ``lr_scales``, e.g. a changed ``model.head_lr_scale``):
+    loading would fail, or silently bring back the saved rates."""
     groups = saved.get("param_groups") if isinstance(saved, dict) else None
     if not groups or not all(isinstance(g, dict) and "initial_lr" in g for g in groups):
-        return  # a layout without per-group rates (FSDP's): nothing to compare here
-    if len(groups) != len(optimizer.param_groups):
-        return  # the loader names this mismatch
+        return  # a layout without per-group rates: nothing to compare here
     now = optimizer.param_groups
+    if len(groups) != len(now):
+        raise ValueError(
+            f"{path / 'optimizer.pt'}: does not fit this model: the run's optimiser has "
+            f"{len(groups)} parameter groups, this configuration {len(now)}: resume with the "
+            "run's learning-rate scales (a world model run begun before model.head_lr_scale "
+            "existed: model.head_lr_scale=1)"
+        )
     old = [g["initial_lr"] / groups[0]["initial_lr"] for g in groups]
     new = [g["initial_lr"] / now[0]["initial_lr"] for g in now]
     if any(abs(a - b) > 1e-6 * max(abs(a), abs(b)) for a, b in zip(old, new)):
@@ -97,14 +102,7 @@ def restore(tr: Trainer, path: Path, stream: BatchStream) -> None:
             tr.optimizer.load_state_dict(opt["optimizer"])
         tr.scheduler.load_state_dict(opt["scheduler"])
     except (ValueError, KeyError, RuntimeError) as exc:
-        hint = ""
-        if "parameter group" in str(exc):
-            hint = (
-                "; the optimiser's groups changed since the run began: resume with its "
-                "learning-rate scales (a world model run begun before model.head_lr_scale "
-                "existed: model.head_lr_scale=1)"
-            )
-        raise ValueError(f"{path / 'optimizer.pt'}: does not fit this model: {exc}{hint}") from exc
+        raise ValueError(f"{path / 'optimizer.pt'}: does not fit this model: {exc}") from exc
     if tr.ema is not None:
         if (path / "ema.safetensors").exists():
             ckpt.load_weights(tr.ema.model, path, ema=True)
