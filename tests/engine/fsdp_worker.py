@@ -7,7 +7,9 @@ on the CPU. Writes ``OUT/rank<r>.json`` with, for the runs in RUN_ROOT:
 
 * ``accum``: 2 micro-batches of 2 per rank (the first without gradient sync) with EMA;
 * ``ref`` / ``resumed``: a noisy run, uninterrupted, and stopped after step 2 then resumed;
-* ``plain``: no EMA, evaluated every step (evaluation sees the gathered weights).
+* ``plain``: no EMA, evaluated every step (evaluation sees the gathered weights);
+* ``groups``: the bias at a tenth of the rate (``build_adamw``'s ``lr_scales``), 2 steps, then a
+  resume at another scale, which must be refused (``refused``: the error, or None).
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from accelerate.utils import DistributedType
 
 import sampo.engine.trainer as trainer_module
 from sampo.engine import LossFunction, Trainer
+from sampo.engine.optim import build_adamw
 from tests.engine.train_toy import RegressionData, fast_config, make_model, mse_loss, noisy_loss
 
 
@@ -71,8 +74,21 @@ if __name__ == "__main__":
 
     pcfg = fast_config(steps=3, batch_size=4, eval_every=1, distributed="fsdp")
     plain, plain_result = run(mse_loss, RegressionData(48), "plain", pcfg, eval_fn=eval_fn)
+
+    def scaled(scale):
+        return lambda model, c: build_adamw(model, c, lr_scales={"bias": scale})
+
+    gcfg = fast_config(steps=2, batch_size=4, distributed="fsdp")
+    run(mse_loss, RegressionData(40), "groups", gcfg, optimizer_fn=scaled(0.1))
+    try:
+        more = fast_config(steps=4, batch_size=4, distributed="fsdp")
+        run(mse_loss, RegressionData(40), "groups", more, optimizer_fn=scaled(0.5))
+        refused = None
+    except ValueError as exc:
+        refused = str(exc)
     record = {
         "eval": plain_result.eval,
+        "refused": refused,
         "sharded": [accum.sharded, type(accum.wrapped).__name__],
         "status": [stopped.status, stopped.step, result.status],
         "ema": [full(t.ema.model) for t in (accum, ref, resumed)],

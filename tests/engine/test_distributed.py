@@ -139,6 +139,13 @@ def test_fsdp_trains_what_one_process_trains_and_resumes_exactly(tmp_path):
     assert ranks[0]["eval"] == {"w0": pytest.approx(float(final.weight[0, 0]), abs=1e-7),
                                 "b": pytest.approx(float(final.bias[0]), abs=1e-7)}  # fmt: skip
     assert ranks[1]["eval"] == {}  # evaluation runs on the main process
+    # the sharded optimiser's saved groups keep their rates: a resume at another relative
+    # rate (e.g. a changed model.head_lr_scale) is refused on every rank, as under DDP
+    saved_groups = ckpt.load_torch(tmp_path / "groups" / "final", "optimizer.pt")
+    rates = [g["initial_lr"] for g in saved_groups["optimizer"]["param_groups"]]
+    assert rates == pytest.approx([fast_config().lr, 0.1 * fast_config().lr])
+    for rank in ranks:
+        assert "train at rates [1.0, 0.1]" in (rank["refused"] or "resumed"), rank["refused"]
     # the optimiser state of an FSDP run is keyed by name: a DDP resume is refused, by name
     more = fast_config(steps=10, batch_size=4, ema_decay=0.9)
     with pytest.raises(ValueError, match="saved with train.distributed=fsdp"):
