@@ -3,11 +3,14 @@ the reference) against the same path with the residual stream, its norms and the
 held in bf16 (``VelocityNet.stream``, not used by the library), in one process, interleaved, on
 the configuration of issue 13 (random weights perturbed off their zero gates, latents only).
 
+``--compile`` adds both through ``torch.compile`` (``compile=True``; the first call of each
+compiles, and switching the stream recompiles, so each variant keeps its own graphs).
+
 Also the gap of each against the reference path (``fast=False``) in the max-abs of the latents,
 as a share of their scale (the bound of ``tests/world/test_sampler.py`` is 5 %), on a perturbed
 issue-13 model and, with ``--model DIR``, on a trained model.
 
-    python benchmarks/fused_stream.py --threads 1 [--model DIR]
+    python benchmarks/fused_stream.py --threads 1 [--model DIR] [--compile]
 
 Writes benchmarks/results/fused_stream.json (``--out``) atomically.
 """
@@ -29,10 +32,14 @@ from sampo.world import WorldModel  # noqa: E402
 from sampo.world.sampler import sampler_for  # noqa: E402
 
 RESULTS = Path(__file__).parent / "results"
-VARIANTS = {  # name: (fused, residual stream dtype)
-    "fast": (False, torch.float32),
-    "fused": (True, torch.float32),
-    "fused_bf16_stream": (True, torch.bfloat16),
+VARIANTS = {  # name: (fused, residual stream dtype, compiled)
+    "fast": (False, torch.float32, False),
+    "fused": (True, torch.float32, False),
+    "fused_bf16_stream": (True, torch.bfloat16, False),
+}
+COMPILED = {
+    "compiled": (True, torch.float32, True),
+    "compiled_bf16_stream": (True, torch.bfloat16, True),
 }
 
 
@@ -45,20 +52,21 @@ def _inputs(cfg, batch: int, horizon: int, seed: int = 0):
 
 
 def _run(model, variant: str, z, plan, kw):
-    fused, stream = VARIANTS[variant]
-    sampler_for(model, torch.bfloat16, fused=fused).net.stream = stream
+    fused, stream, compiled = {**VARIANTS, **COMPILED}[variant]
+    sampler = sampler_for(model, torch.bfloat16, fused=fused, compile=compiled)
+    sampler.net.stream = stream
     try:
-        return model.rollout(z, plan, fused=fused, **kw)
+        return model.rollout(z, plan, fused=fused, compile=compiled, **kw)
     finally:  # leave the cached sampler as the library builds it
-        sampler_for(model, torch.bfloat16, fused=fused).net.stream = torch.float32
+        sampler.net.stream = torch.float32
 
 
-def gaps(model, batch: int = 4, horizon: int = 3) -> dict:
+def gaps(model, variants, batch: int = 4, horizon: int = 3) -> dict:
     z, plan, kw = _inputs(model.cfg, batch, horizon)
     ref = model.rollout(z, plan, fast=False, **kw).latents
     scale = max(float(x.abs().max()) for x in ref)
     out = {"scale": round(scale, 4)}
-    for v in VARIANTS:
+    for v in variants:
         got = _run(model, v, z, plan, kw).latents
         gap = max(float((a - b).abs().max()) for a, b in zip(ref, got))
         out[v] = {"max_abs": round(gap, 5), "share_of_scale": round(gap / scale, 5)}
@@ -71,11 +79,13 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--model", metavar="DIR", help="a trained model for the gap check")
     ap.add_argument("--settings", default="32x2,1x4", help="comma list of BATCHxHORIZON")
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--compile", action="store_true", help="also both streams compiled")
     ap.add_argument("--out", default=str(RESULTS / "fused_stream.json"))
     args = ap.parse_args(argv)
     given = argv if argv is not None else sys.argv[1:]
     torch.set_num_threads(args.threads)
     malloc = tune_malloc()
+    variants = {**VARIANTS, **(COMPILED if args.compile else {})}
     torch.manual_seed(0)
     model = WorldModel(issue_config()).eval()
     with torch.no_grad():  # off the zero-initialised gates, so that the blocks act
@@ -87,27 +97,29 @@ def main(argv: list[str] | None = None) -> dict:
         "command": shlex.join(["python", "benchmarks/fused_stream.py", *given]),
         "machine": machine(),
         "malloc_tuned": malloc,
-        "gaps": {"issue13_perturbed": gaps(model, 2, 2)},
+        "gaps": {"issue13_perturbed": gaps(model, variants, 2, 2)},
         "results": [],
     }
     if args.model:
-        result["gaps"][args.model] = gaps(WorldModel.from_pretrained(args.model).eval())
+        trained = WorldModel.from_pretrained(args.model).eval()
+        result["gaps"][args.model] = gaps(trained, variants)
     print("gaps", result["gaps"], flush=True)
     for item in args.settings.split(","):
         batch, horizon = (int(x) for x in item.split("x"))
         z, plan, kw = _inputs(model.cfg, batch, horizon)
-        for v in VARIANTS:
+        for v in variants:
             _run(model, v, z, plan[:, :1], kw)  # warm-up
-        cpu, wall = {v: [] for v in VARIANTS}, {v: [] for v in VARIANTS}
+        cpu, wall = {v: [] for v in variants}, {v: [] for v in variants}
         for r in range(args.repeats):
-            order = list(VARIANTS)[r % 3 :] + list(VARIANTS)[: r % 3]
+            k = r % len(variants)
+            order = list(variants)[k:] + list(variants)[:k]
             for v in order:
                 w, c = timed(lambda v=v, z=z, p=plan, kw=kw: _run(model, v, z, p, kw))
                 wall[v].append(round(w, 3))
                 cpu[v].append(round(c, 3))
         n = batch * horizon
         row = {"batch": batch, "horizon": horizon, "load_average": load_average()}
-        for v in VARIANTS:
+        for v in variants:
             row[v] = {
                 "cpu_s": cpu[v],
                 "wall_s": wall[v],
@@ -117,10 +129,16 @@ def main(argv: list[str] | None = None) -> dict:
         row["bf16_stream_over_fused_cpu"] = round(
             row["fused_bf16_stream"]["frames_per_s_cpu"] / row["fused"]["frames_per_s_cpu"], 3
         )
+        if args.compile:
+            row["bf16_stream_over_compiled_wall"] = round(
+                row["compiled_bf16_stream"]["frames_per_s_wall"]
+                / row["compiled"]["frames_per_s_wall"],
+                3,
+            )
         result["results"].append(row)
         print(
             f"batch {batch} H {horizon}: "
-            + ", ".join(f"{v} {row[v]['frames_per_s_cpu']}" for v in VARIANTS)
+            + ", ".join(f"{v} {row[v]['frames_per_s_cpu']}" for v in variants)
             + f" frames/s cpu; bf16 stream {row['bf16_stream_over_fused_cpu']}x "
             f"(load {row['load_average']})",
             flush=True,

@@ -31,7 +31,8 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--dtype", default="bfloat16", choices=["float32", "bfloat16"])
     ap.add_argument("--batch", type=int, default=32, help="candidates sharing one context")
     ap.add_argument("--horizon", type=int, default=2, help="profiled frames")
-    ap.add_argument("--path", default="fast", choices=["reference", "fast", "fused"])
+    ap.add_argument("--path", default="fast", choices=["reference", "fast", "fused", "compiled"],
+                    help="compiled: fused, through torch.compile (warm-up compiles)")  # fmt: skip
     ap.add_argument("--no-decode", action="store_true", help="latents only (as MPC)")
     ap.add_argument("--threads", type=int, default=1, help="torch CPU threads (OMP)")
     ap.add_argument("--top", type=int, default=15, help="operators to print")
@@ -44,7 +45,8 @@ def main(argv: list[str] | None = None) -> dict:
     torch.set_num_threads(args.threads)
     malloc = tune_malloc()
     model, tokenizer, frames, ctx_act, plan = issue_rollout_inputs(args.batch, args.horizon)
-    kw = dict(fast=args.path != "reference", fused=args.path == "fused")
+    kw = dict(fast=args.path != "reference", fused=args.path in ("fused", "compiled"),
+              compile=args.path == "compiled")  # fmt: skip
 
     def run(h):
         return model.rollout(frames, plan[:, :h], context_actions=ctx_act, tokenizer=tokenizer,
