@@ -85,27 +85,6 @@ def test_coarse_noise_perturbs_only_the_condition_of_the_finer_scales():
         assert not torch.equal(terms[0.0][f"flow_s{s}"], terms[0.5][f"flow_s{s}"])
 
 
-def test_flow_anchor_rows_start_from_the_mean_noise():
-    """``flow_anchor``: on an anchored row x_0 = 0, so the flow target of eq. (10) is x_1 itself,
-    with no noise in it. A zero-initialised network (v = 0) has flow error E[x_1^2] per scale on
-    those rows whatever noise is drawn; with x_0 ~ N(0, I) the error depends on the draw."""
-    lat, act = pyramid(2, 4), actions(2, 3)
-    want = [float(z[:, 1:].pow(2).mean()) for z in lat]  # the targets x_1 = z_{t+1}^s
-    errs = {}
-    for anchor in (0.0, 0.999):
-        model = tiny_model(flow_anchor=anchor)
-        head = model.renderer.drift_head
-        assert all(float(p.detach().abs().max()) == 0 for p in head.parameters())
-        for seed in (3, 4):
-            _, terms = model.loss(lat, act, generator=torch.Generator().manual_seed(seed))
-            errs[anchor, seed] = [float(terms[f"flow_s{s}"]) for s in range(4)]
-    assert errs[0.999, 3] == pytest.approx(want, rel=1e-5)
-    assert errs[0.999, 4] == pytest.approx(want, rel=1e-5)
-    assert all(abs(a - b) > 1e-3 for a, b in zip(errs[0.0, 3], errs[0.0, 4]))
-    with pytest.raises(ValueError, match="flow_anchor"):
-        tiny_model(flow_anchor=1.0)
-
-
 def test_ode_steps_is_an_inference_override_of_a_trained_model():
     """``sampo eval ... model.ode_steps=[1,1,1,1]``: fewer Euler steps per scale of Algorithm 2,
     the weights untouched; the rollout is the one sampled with those steps given explicitly."""

@@ -113,10 +113,6 @@ class WorldModelConfig:
     # Motion-weighted L_Flow (ours; 0 = off, eq. 12 unchanged): cells that change between
     # z_t^s and z_{t+1}^s weigh more, in proportion to the change (sampo.world.motion_weight).
     flow_motion_weight: float = 0.0
-    # ours: the share of transitions whose flow starts from the mean noise x_0 = 0 in L_Flow
-    # (eq. 9-10) instead of x_0 ~ N(0, I): on those rows the target x_1 - x_0 = x_1 has no noise
-    # in it, a low-variance signal along the very path that sampling at T = 0 integrates
-    flow_anchor: float = 0.0
     flow_weights: list[float] = field(default_factory=list)  # w_s (default 1)
     plan_weights: list[float] = field(default_factory=list)  # alpha_s (default 1)
     lambda_plan: float = 0.1
@@ -232,7 +228,6 @@ class WorldModelConfig:
         need(all(0 <= s < n for s in self.cf_scales), "cf_scales", f"indices must be in [0, {n})")
         need(self.coarse_noise >= 0, "coarse_noise", "must be >= 0")
         need(self.flow_motion_weight >= 0, "flow_motion_weight", "must be >= 0")
-        need(0 <= self.flow_anchor < 1, "flow_anchor", "must be in [0, 1)")
         need(0 <= self.action_fourier <= 12, "action_fourier", "must be in [0, 12]")
         need(self.noop_perturb >= 0, "noop_perturb", "must be >= 0")
         need(0 <= self.noop_perturb_frac <= 1, "noop_perturb_frac", "must be in [0, 1]")

@@ -152,9 +152,6 @@ def world_model_loss(
     hwin = [history_windows(z, cfg.renderer_history)[:, : t - 1].flatten(0, 1) for z in hist]
     target = [model.flow_target(x, hw) for x, hw in zip(x1, hwin)]  # x1, or x1 - z_t (delta)
     x0 = [_randn(x.shape, generator, dev) for x in x1]
-    if cfg.flow_anchor > 0:  # ours: a share of rows start from the mean noise (see config.py)
-        noisy = (_rand((m, 1, 1, 1), generator, dev) >= cfg.flow_anchor).to(x1[0].dtype)
-        x0 = [x * noisy for x in x0]
     tau = sample_flow_time((m, s_n), cfg.tau_sampling, generator, dev)
     x_tau = [
         (1 - tau[:, s].view(-1, 1, 1, 1)) * x0[s] + tau[:, s].view(-1, 1, 1, 1) * target[s]

@@ -55,7 +55,6 @@ TRAINING_ONLY_ADDED: dict[str, object] = {
     "coarse_noise": 0.0,
     "flow_motion_weight": 0.0,
     "head_lr_scale": 1.0,
-    "flow_anchor": 0.0,
 }
 # Inference options added since: a file written before them samples as it always did (off).
 INFERENCE_ADDED: dict[str, object] = {
