@@ -113,6 +113,8 @@ def main(argv: list[str] | None = None) -> dict:
         for r in range(args.repeats):
             k = r % len(variants)
             order = list(variants)[k:] + list(variants)[:k]
+            if r % 2:  # every pair of variants in both orders
+                order.reverse()
             for v in order:
                 w, c = timed(lambda v=v, z=z, p=plan, kw=kw: _run(model, v, z, p, kw))
                 wall[v].append(round(w, 3))
@@ -126,6 +128,9 @@ def main(argv: list[str] | None = None) -> dict:
                 "frames_per_s_cpu": round(n / median(cpu[v]), 2),
                 "frames_per_s_wall": round(n / median(wall[v]), 2),
             }
+        if args.compile:  # a failed compile falls back to eager (with a warning): say so
+            compiled = sampler_for(model, torch.bfloat16, fused=True, compile=True)
+            row["compiled_ran"] = compiled.compile
         row["bf16_stream_over_fused_cpu"] = round(
             row["fused_bf16_stream"]["frames_per_s_cpu"] / row["fused"]["frames_per_s_cpu"], 3
         )

@@ -105,7 +105,8 @@ def test_two_ranks_stay_in_sync_and_split_the_epoch(tmp_path):
 def test_fsdp_trains_what_one_process_trains_and_resumes_exactly(tmp_path):
     """train.distributed=fsdp through Accelerate's FSDP2 path, run on the CPU (see fsdp_worker):
     sharded training with accumulation and EMA gives the single-process weights, a stopped and
-    resumed run is exact, and its checkpoints are plain full weights."""
+    resumed run is exact, its checkpoints are plain full weights, and a resume at other relative
+    optimiser-group rates is refused."""
     root = Path(__file__).resolve().parents[2]
     out = tmp_path / "out"
     cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2"]
@@ -140,7 +141,8 @@ def test_fsdp_trains_what_one_process_trains_and_resumes_exactly(tmp_path):
                                 "b": pytest.approx(float(final.bias[0]), abs=1e-7)}  # fmt: skip
     assert ranks[1]["eval"] == {}  # evaluation runs on the main process
     # the sharded optimiser's saved groups keep their rates: a resume at another relative
-    # rate (e.g. a changed model.head_lr_scale) is refused on every rank, as under DDP
+    # rate (e.g. a changed model.head_lr_scale) is refused on every rank, as in one process
+    # (tests/world/test_train_heads.py)
     saved_groups = ckpt.load_torch(tmp_path / "groups" / "final", "optimizer.pt")
     rates = [g["initial_lr"] for g in saved_groups["optimizer"]["param_groups"]]
     assert rates == pytest.approx([fast_config().lr, 0.1 * fast_config().lr])
