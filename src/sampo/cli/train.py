@@ -1,4 +1,5 @@
-"""``sampo train``: train the SAMPO++ world model on an episode store."""
+"""``sampo train``: train the SAMPO++ world model on an episode store; ``sampo distill``: a
+few-step student of a trained model's sampler."""
 
 from __future__ import annotations
 
@@ -29,6 +30,27 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.set_defaults(func=cmd_train)
 
+    d = sub.add_parser(
+        "distill",
+        help="distil a trained world model's sampler into 1 (or a few) Euler steps per scale",
+        description="Train a student copy of the world model MODEL whose renderer reaches, in "
+        "distill.steps Euler steps per scale (default 1), the frame the model itself samples "
+        "with its own model.ode_steps, on the episode store --data (sampo.world.distill; ours, "
+        "not in the paper). Planner and heads stay the model's. Overrides take "
+        "section.key=value (distill.steps=2, train.steps=500, train.time_budget_minutes=5). "
+        "Rerunning the same command resumes. Writes OUT/model (a world model that every "
+        "command loads; OUT/model/distilled.json names its teacher), OUT/metrics.json, "
+        "OUT/log.jsonl, OUT/checkpoints.",
+    )
+    d.add_argument("model", metavar="MODEL", help="saved world model or sampo train run")
+    add_common(d)
+    d.add_argument(
+        "--latents",
+        metavar="DIR",
+        help="latent cache of the model's tokenizer and --data (else frames are encoded)",
+    )
+    d.set_defaults(func=cmd_distill)
+
 
 def cmd_train(args: argparse.Namespace) -> int:
     from sampo.world.train import load_world_config, train_world_model
@@ -48,4 +70,15 @@ def cmd_train(args: argparse.Namespace) -> int:
             indent=2,
         )
     )
+    return 0 if result.status in ("completed", "interrupted") else 1
+
+
+def cmd_distill(args: argparse.Namespace) -> int:
+    from sampo.world.distill_run import distill_world_model, load_distill_config
+
+    require(args, "data", "out")
+    cfg = load_distill_config(args.preset, args.overrides)
+    result = distill_world_model(args.model, args.data, args.out, cfg, cache=args.latents)
+    print(json.dumps({"status": result.status, "step": result.step,
+                      "final_loss": result.final_loss, "eval": result.eval}, indent=2))  # fmt: skip
     return 0 if result.status in ("completed", "interrupted") else 1

@@ -104,6 +104,17 @@ def _negatives(actions: torch.Tensor, kind: str, generator) -> torch.Tensor | No
     return None
 
 
+def checked_window(model, latents, actions):
+    """A training window's latent pyramid (as float32) and actions, checked against ``model``:
+    ``T >= 2`` frames and ``(B, T-1, A)`` actions (None for an action-free model)."""
+    model.check_latents(latents)
+    b, t = latents[0].shape[:2]
+    if t < 2:
+        raise ValueError(f"latents: a training window needs T >= 2 frames, got {t}")
+    actions = model.check_actions(actions, (b, t - 1))
+    return [z.float() for z in latents], actions
+
+
 def world_model_loss(
     model,
     latents: list[torch.Tensor],  # [(B, T, C, H_s, W_s)] ground truth, coarsest first
@@ -125,12 +136,8 @@ def world_model_loss(
     1 / K for every step and scale); ``generator`` makes noise, flow times,
     negatives and the rollout start reproducible."""
     cfg = model.cfg
-    model.check_latents(latents)
-    b, t = latents[0].shape[:2]
-    if t < 2:
-        raise ValueError(f"latents: a training window needs T >= 2 frames, got {t}")
-    actions = model.check_actions(actions, (b, t - 1))
-    gt = [z.float() for z in latents]
+    gt, actions = checked_window(model, latents, actions)
+    b, t = gt[0].shape[:2]
     dev, s_n, m = gt[0].device, cfg.num_scales, b * (t - 1)
     terms: dict[str, torch.Tensor] = {}
 
