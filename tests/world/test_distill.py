@@ -123,3 +123,13 @@ def test_sampo_distill_writes_a_one_step_model_and_resumes(tmp_path, capsys):
     # a typo in an override is a one-line error (exit 2), not a traceback
     assert main([*argv[:-1], "distill.stepz=2"]) == 2
     assert "stepz" in capsys.readouterr().err
+
+
+def test_planning_never_runs_a_model_at_more_steps_than_its_own():
+    from sampo.evaluation.mpc_eval import planning_steps
+
+    student = make_student(tiny_model(ode_steps=[8, 8, 6, 6]), steps=1)
+    assert planning_steps([2, 2, 2, 2], student) == [1, 1, 1, 1]  # a one-step student
+    assert planning_steps([2, 2, 2, 2], tiny_model(ode_steps=[8, 8, 6, 6])) == [2, 2, 2, 2]
+    assert planning_steps([2, 2, 2, 2], tiny_model(ode_steps=[1, 2, 4, 4])) == [1, 2, 2, 2]
+    assert planning_steps([], student) is None  # the model's own

@@ -74,7 +74,8 @@ class PlanEvalConfig:
     replan_every: int = 4
     execute: str = "best"  # the best candidate found | the final mean
     objective: str = "shaped"
-    plan_ode_steps: list[int] = field(default_factory=lambda: [2, 2, 2, 2])  # [] = the model's
+    # per scale, at most the model's own (a distilled one-step model plans with 1); []: the model's
+    plan_ode_steps: list[int] = field(default_factory=lambda: [2, 2, 2, 2])
     context: int = 2
     oracle_samples: int = 32
     oracle_iterations: int = 2
@@ -109,6 +110,18 @@ def goal_frame(size: int) -> np.ndarray:
     return frame
 
 
+def planning_steps(plan_ode_steps, model) -> list[int] | None:
+    """The ODE steps per scale of the planning rollouts: ``plan_ode_steps`` capped by the model's
+    own ``ode_steps`` (fewer steps than a model was made for is a saving; more, as for a student
+    of ``sampo distill`` trained for 1, would leave what it learned); [] -> None (the model's)."""
+    own = list(getattr(model.cfg, "ode_steps", []) or [])
+    if not plan_ode_steps:
+        return None
+    if len(own) != len(plan_ode_steps):
+        return list(plan_ode_steps)
+    return [min(int(p), int(m)) for p, m in zip(plan_ode_steps, own)]
+
+
 def make_controller(world: PushTWorld, method: str, cfg: PlanEvalConfig):
     """The real-simulator policy of ``method`` (module doc)."""
     if method == "oracle":
@@ -120,7 +133,7 @@ def make_controller(world: PushTWorld, method: str, cfg: PlanEvalConfig):
     if method == "random":
         return CommandsAsTargets(RandomCommands(world.low, world.high), world.low, world.high)
     norm = ActionNormalizer.from_meta(world.store.meta)
-    kw = {"steps": list(cfg.plan_ode_steps) or None, "seed": cfg.seed}
+    kw = {"steps": planning_steps(cfg.plan_ode_steps, world.model), "seed": cfg.seed}
     if cfg.objective == "shaped":
         scorer = WorldModelScorer(world.model, world.tokenizer, norm, objective="frames",
                                   frame_score=FrameScore(), **kw)  # fmt: skip
