@@ -33,16 +33,22 @@ def register(sub: argparse._SubParsersAction) -> None:
     d = sub.add_parser(
         "distill",
         help="distil a trained world model's sampler into 1 (or a few) Euler steps per scale",
-        description="Train a student copy of the world model MODEL whose renderer reaches, in "
-        "distill.steps Euler steps per scale (default 1), the frame the model itself samples "
-        "with its own model.ode_steps, on the episode store --data (sampo.world.distill; ours, "
-        "not in the paper). Planner and heads stay the model's. Overrides take "
-        "section.key=value (distill.steps=2, train.steps=500, train.time_budget_minutes=5). "
-        "Rerunning the same command resumes. Writes OUT/model (a world model that every "
-        "command loads; OUT/model/distilled.json names its teacher), OUT/metrics.json, "
-        "OUT/log.jsonl, OUT/checkpoints.",
+        description="Train a student copy of the world model MODEL (default: the shipped "
+        "pusht model) whose renderer reaches, in distill.steps Euler steps per scale "
+        "(default 1), the frame the model itself samples with its own model.ode_steps, on "
+        "the episode store --data (sampo.world.distill; ours, not in the paper). Planner and "
+        "heads stay the model's. Overrides take section.key=value (distill.steps=2, "
+        "train.steps=500, train.time_budget_minutes=5). Rerunning the same command resumes. "
+        "Writes OUT/model (a world model that every command loads; OUT/model/distilled.json "
+        "names its teacher), OUT/metrics.json, OUT/log.jsonl, OUT/checkpoints.",
     )
-    d.add_argument("model", metavar="MODEL", help="saved world model or sampo train run")
+    d.add_argument(
+        "model",
+        nargs="?",
+        metavar="MODEL",
+        help="saved world model, sampo train run or pretrained:NAME (default: the shipped "
+        "pusht model)",
+    )
     add_common(d)
     d.add_argument(
         "--latents",
@@ -74,11 +80,17 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 
 def cmd_distill(args: argparse.Namespace) -> int:
+    from sampo.control.pretrained import resolve_checkpoint
     from sampo.world.distill_run import distill_world_model, load_distill_config
 
     require(args, "data", "out")
-    cfg = load_distill_config(args.preset, args.overrides)
-    result = distill_world_model(args.model, args.data, args.out, cfg, cache=args.latents)
+    overrides = list(args.overrides)
+    if args.model is not None and "=" in args.model:  # an override, not MODEL
+        overrides.insert(0, args.model)
+        args.model = None
+    cfg = load_distill_config(args.preset, overrides)
+    model = resolve_checkpoint(args.model)
+    result = distill_world_model(model, args.data, args.out, cfg, cache=args.latents)
     print(json.dumps({"status": result.status, "step": result.step,
                       "final_loss": result.final_loss, "eval": result.eval}, indent=2))  # fmt: skip
     return 0 if result.status in ("completed", "interrupted") else 1
