@@ -14,19 +14,26 @@ from sampo.core.config import ConfigError
 from sampo.world import WorldModel
 from sampo.world.distill import DistillConfig, distill_loss, make_student, swap_actions
 from sampo.world.distill_run import load_distill_config
-from tests.helpers.tiny_world import save_checkpoint, write_square_store
+from tests.helpers.tiny_world import tiny_model as tiny_world_model
+from tests.helpers.tiny_world import tiny_tokenizer, write_square_store
 from tests.world.testkit import actions, perturb, pyramid, tiny_model
 
 
-def _teacher(steps=(4, 4, 4, 4)) -> WorldModel:
-    teacher = perturb(tiny_model(ode_steps=list(steps)), std=0.2).eval()
+def _teacher(steps=(4, 4, 4, 4), **overrides) -> WorldModel:
+    teacher = perturb(tiny_model(ode_steps=list(steps), **overrides), std=0.2).eval()
     return teacher.requires_grad_(False)
 
 
-def test_a_student_with_the_teachers_steps_has_zero_loss():
+@pytest.mark.parametrize(
+    "options",
+    [{}, {"flow_target": "delta", "renderer_history": 2, "sample_temperature": 0.0},
+     {"sample_temperature": 0.5, "action_mode": "adaln"}],
+)  # fmt: skip
+def test_a_student_with_the_teachers_steps_has_zero_loss(options):
     # the loss unrolls the student's Euler steps with all scales in one renderer call; with
-    # the teacher's own step count that must be exactly the teacher's sampler (Algorithm 2)
-    teacher = _teacher()
+    # the teacher's own step count that must be exactly the teacher's sampler (Algorithm 2),
+    # for either flow target, a longer renderer history and a scaled initial noise
+    teacher = _teacher(**options)
     student = make_student(teacher, steps=4).eval()
     lat, act = pyramid(2, 4, seed=3), actions(2, 3, seed=4)
     loss, terms = distill_loss(student, teacher, lat, act, DistillConfig(steps=4, swap=0.5))
@@ -35,6 +42,20 @@ def test_a_student_with_the_teachers_steps_has_zero_loss():
     one = make_student(teacher, steps=1).eval()
     loss1, _ = distill_loss(one, teacher, lat, act, DistillConfig(steps=1, swap=0.0))
     assert loss1.item() > 1e-4
+
+
+def test_a_guided_teachers_student_samples_unguided():
+    # the targets are the guided teacher's frames; guiding the student again would apply
+    # the guidance twice
+    teacher = _teacher(action_guidance=2.0)
+    student = make_student(teacher, steps=4).eval()
+    assert student.cfg.action_guidance == 1.0 and student.cfg.ode_steps == [4] * 4
+    lat, act = pyramid(2, 3, seed=3), actions(2, 2, seed=4)
+    guided, _ = distill_loss(student, teacher, lat, act, DistillConfig(steps=4, swap=0.0))
+    assert guided.item() > 1e-6  # the unguided field differs from the guided teacher's
+    plain = _teacher()
+    loss, _ = distill_loss(make_student(plain, 4).eval(), plain, lat, act, DistillConfig(steps=4))
+    assert loss.item() < 1e-10
 
 
 def test_distillation_closes_the_gap_and_changes_only_the_renderer():
@@ -103,7 +124,9 @@ TINY_RUN = [
 
 
 def test_sampo_distill_writes_a_one_step_model_and_resumes(tmp_path, capsys):
-    teacher = save_checkpoint(tmp_path / "teacher")
+    # a teacher off its (partly zero) initialisation, whose velocity is not zero everywhere
+    teacher = tmp_path / "teacher"
+    perturb(tiny_world_model(), std=0.05).save_pretrained(teacher, tokenizer=tiny_tokenizer())
     data = write_square_store(tmp_path / "data", episodes=4, length=10)
     out = tmp_path / "student"
     argv = ["distill", str(teacher), "--data", str(data), "--out", str(out), *TINY_RUN]
@@ -117,6 +140,9 @@ def test_sampo_distill_writes_a_one_step_model_and_resumes(tmp_path, capsys):
     for k, v in model.state_dict().items():  # planner, pooling, heads: the teacher's
         if not k.startswith("renderer."):
             assert torch.allclose(v, src[k], atol=1e-6), k
+    # and the renderer learned something
+    assert any(not torch.equal(v, src[k]) for k, v in model.state_dict().items()
+               if k.startswith("renderer."))  # fmt: skip
     # the same command again finds the run complete and trains nothing more
     assert main(argv) == 0
     assert json.loads(capsys.readouterr().out)["step"] == 3

@@ -1,6 +1,7 @@
 # `sampo distill`: a few-step student of a trained world model's sampler (sampo.world.distill;
-# ours, off unless a user runs it). Sized for this 2-core CPU: about 10 minutes on the PushT
-# quickstart model (docs/speed.md, "A distilled one-step sampler").
+# ours, off unless a user runs it). Sized for a 2-core CPU: at most 2,000 steps within a
+# 10-minute budget (about 500-850 steps of the PushT quickstart model there; the run in
+# docs/speed.md, "A distilled one-step sampler", took 600 fixed steps).
 distill:
   steps: 1            # the student's Euler steps per scale (the teacher's: its model.ode_steps)
   teacher_steps: []   # per scale; []: the teacher's own ode_steps

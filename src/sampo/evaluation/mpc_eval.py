@@ -117,8 +117,12 @@ def planning_steps(plan_ode_steps, model) -> list[int] | None:
     own = list(getattr(model.cfg, "ode_steps", []) or [])
     if not plan_ode_steps:
         return None
-    if len(own) != len(plan_ode_steps):
+    if not own:  # a model without a flow sampler (the SAMPO baseline) ignores them
         return list(plan_ode_steps)
+    if len(own) != len(plan_ode_steps):
+        raise ConfigError(
+            f"plan_ode_steps: one entry per scale of the model ({len(own)}), got {plan_ode_steps}"
+        )
     return [min(int(p), int(m)) for p, m in zip(plan_ode_steps, own)]
 
 
@@ -209,6 +213,8 @@ def plan(checkpoint: str | Path, data: str | Path | None, out: str | Path,
     cfg = cfg or PlanEvalConfig()
     cfg.validate()
     world = open_pusht_world(checkpoint, data, inference=cfg.inference)
+    # the steps the planning rollouts really take: recorded, and part of the episodes' cache key
+    cfg = replace(cfg, plan_ode_steps=planning_steps(cfg.plan_ode_steps, world.model) or [])
     if "world_model" in cfg.methods and cfg.objective == "reward" and not world.heads["reward"]:
         raise ValueError(
             f"{checkpoint}: objective=reward needs a reward head ({world.no_head('reward')}); "

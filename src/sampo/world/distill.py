@@ -58,11 +58,14 @@ class DistillConfig:
 
 
 def make_student(teacher: WorldModel, steps: int) -> WorldModel:
-    """A copy of ``teacher`` that samples with ``steps`` Euler steps per scale; only its renderer
-    is trainable (planner, pooling and heads stay the teacher's, frozen)."""
+    """A copy of ``teacher`` that samples with ``steps`` Euler steps per scale, without action
+    guidance; only its renderer is trainable (planner, pooling and heads stay the teacher's,
+    frozen)."""
     from dataclasses import replace
 
-    cfg = replace(teacher.cfg, ode_steps=[steps] * teacher.cfg.num_scales, ode_solver="euler")
+    # the student learns the teacher's (possibly guided) frames, so it samples unguided
+    cfg = replace(teacher.cfg, ode_steps=[steps] * teacher.cfg.num_scales, ode_solver="euler",
+                  action_guidance=1.0, action_guidance_scales=[])  # fmt: skip
     student = WorldModel(cfg)
     student.load_state_dict(teacher.state_dict())
     for name, p in student.named_parameters():
@@ -103,7 +106,7 @@ def distill_loss(
             for side in mc.scales
         ]
         steps = [int(n) for n in cfg.teacher_steps] or None
-        target = teacher.sample_next(st, hist, act, noise=noise, steps=steps, solver="euler")
+        target = teacher.sample_next(st, hist, act, noise=noise, steps=steps)  # its own solver
         target = [y.float() for y in target.latents]
     # the student: all scales in one renderer call per Euler step, each conditioned on the
     # teacher's coarser scales
