@@ -44,12 +44,16 @@ encode:
 # - sample_temperature: 0: PushT's physics is deterministic, so rollouts follow the mean-noise
 #   ODE path (training still uses x_0 ~ N(0, I));
 # - flow_weights [0.5, 0.5, 1, 2] (w_s of eq. 12, mean 1): the finest scale, which holds the
-#   agent's position, has the largest flow error; coarse_noise: 0.3 (conditioning augmentation of
-#   the coarse-scale condition, see sampo/world/config.py). Measured on the data and tokenizer
+#   agent's position, has the largest flow error; coarse_noise (conditioning augmentation of
+#   the coarse-scale condition, see sampo/world/config.py), first 0.3: measured on the data and tokenizer
 #   of the README's quickstart run: with them, a 19-minute run on 1 thread beside another run
 #   (1529 steps) reached a test one-step PSNR of 30.66 dB, `sampo eval` CF Acc 87.5 % and AA_cos
 #   0.44 (256 pairs); the quickstart model without them (2 threads, 2118 steps) 30.49 dB,
-#   83.2 % and 0.37 under the same evaluation.
+#   83.2 % and 0.37 under the same evaluation. Raised to 1.0: on the quickstart's data and
+#   tokenizer at its length (1,590 steps, beta 2) CF Acc 84.4 against 82.0 %, AA_cos 0.403
+#   against 0.347, action gain 0.252 against 0.184, the block's 8-step gain 0.41 against 0.24,
+#   at FVD 491 against 432 and the block lost in 8.5 % of 8-step windows against 4.2 %; the same
+#   direction at 800 steps over 0 / 0.3 / 0.6 / 1.0 (one seed each; docs/results.md).
 # - flow_motion_weight: 2 (ours, sampo/world/motion_weight.py): L_Flow weighs each latent cell by
 #   how much it really changes, so the few cells of the agent and the T block are not drowned by
 #   the static background. Measured on this preset's own quickstart data and tokenizer at its
@@ -75,7 +79,7 @@ model:
   acvf_basis_init: 0.1
   flow_target: latent
   flow_weights: [0.5, 0.5, 1.0, 2.0]
-  coarse_noise: 0.3
+  coarse_noise: 1.0  # 0.3 before 2026-12-17 (see the comment at the top)
   flow_motion_weight: 2.0
   ode_solver: euler
   ode_steps: [8, 8, 6, 6]
