@@ -83,6 +83,12 @@ def test_every_section_of_every_shipped_preset_loads_into_its_config():
     assert {"pusht-quick", "bair-64", "robonet-64", "robonet-256", "1x-256"} <= set(names)
     for name in names:
         raw = read_preset(name)
+        if "distill" in raw:  # a preset of `sampo distill` (a trained model is its input)
+            from sampo.world.distill_run import SECTIONS, load_distill_config
+
+            assert set(raw) <= set(SECTIONS)
+            load_distill_config(name)
+            continue
         sections = {"collect", "tokenizer", "encode", "model", "train", "data", "rollout", "eval"}
         assert set(raw) <= sections
         if "collect" in raw:
