@@ -15,7 +15,6 @@ from sampo.core.lock import locks_dir
 from sampo.core.outdir import check_run_dir
 from sampo.data.store import EpisodeStore
 from sampo.data.windows import WindowDataset
-from sampo.engine import checkpoint as ckpt
 from sampo.engine.config import TrainConfig
 from sampo.engine.objective import Objective
 from sampo.engine.state import StepState, TrainResult
@@ -24,7 +23,7 @@ from sampo.tokenizer.frames import check_store_fits
 from sampo.tokenizer.pyramid import build_pyramid
 from sampo.world.distill import DISTILLED_FILE, DistillConfig, distill_loss, make_student
 from sampo.world.persist import CONFIG_FILE, load_pretrained, load_tokenizer
-from sampo.world.train import DataConfig, _open_cache, window_latents
+from sampo.world.train import DataConfig, _open_cache, save_final_model, window_latents
 from sampo.world.world_model import WorldModel
 
 
@@ -149,10 +148,8 @@ def distill_world_model(
         },
     )
     result = trainer.fit()
+    save_final_model(trainer, result, out, WorldModel, student.cfg, tok)
     if trainer.is_main and result.status == "completed":
-        final = WorldModel(student.cfg)
-        ckpt.load_weights(final, Path(out) / "final", ema=trainer.cfg.ema)
-        final.save_pretrained(Path(out) / "model", tokenizer=tok)
         done = {**record, "train_steps": result.step}
         atomic_write_json(Path(out) / "model" / DISTILLED_FILE, done)
     return result
