@@ -87,7 +87,8 @@ def test_content_follows_the_next_state_convention(collected):
     holds, near_null = np.concatenate(holds), np.concatenate(near_null)
     assert holds.any() and near_null[holds].mean() > 0.9  # inside the near-null tolerance
     share = summary["policy_share"]
-    assert set(share) == {"random", "pusher", "noisy_pusher", "hold"}
+    assert set(share) == {"random", "pusher", "noisy_pusher", "hold", "reach"}
+    assert share["reach"] == 0.0  # off by default
     assert 0 < summary["noop_share"] < 1 and summary["contact_share"] > 0
 
 
@@ -110,3 +111,34 @@ def test_cli_info_json_and_config_errors(collected, capsys):
     assert "episodez" in capsys.readouterr().err
     assert main(["collect", "pusht", "--out", str(out) + "x", "weights.hold=abc"]) == 2
     assert "weights.hold" in capsys.readouterr().err
+
+
+def test_zero_reach_weight_keeps_the_settings_of_older_datasets(collected):
+    out, _ = collected
+    weights = EpisodeStore.open(out).meta.info["collect"]["weights"]
+    assert set(weights) == {"random", "pusher", "noisy_pusher", "hold"}  # so they still resume
+
+
+def test_the_reach_policy_starts_moves_from_rest(tmp_path):
+    from sampo.data.pusht import PolicyWeights
+
+    w = PolicyWeights(random=0.0, pusher=0.0, noisy_pusher=0.0, hold=0.0, reach=1.0)
+    out = tmp_path / "reach"
+    collect_pusht(out, CollectConfig(episodes=2, steps=60, seed=3, weights=w, workers=0),
+                  progress=False)  # fmt: skip
+    store = EpisodeStore.open(out)
+    assert store.meta.info["collect"]["weights"]["reach"] == 1.0
+    starts, cos = 0, []
+    for i in store.episode_ids():
+        ep = store.episode(i)
+        p, a = np.asarray(ep.state, np.float64), np.asarray(ep.actions, np.float64)
+        assert (np.abs(a) > 0).all(), "standing commands carry the hold jitter, never exact 0"
+        for t in range(1, len(a)):
+            if np.linalg.norm(p[t] - p[t - 1]) < 1.0 and np.linalg.norm(a[t]) > 30.0:
+                starts += 1
+                step = p[t + 1] - p[t]
+                cos.append(step @ a[t] / (np.linalg.norm(step) * np.linalg.norm(a[t]) + 1e-9))
+    # one standing start per stand-and-go cycle (about 5 to 12 steps): the other policies
+    # give about one in 150 transitions of the quickstart's data
+    assert starts >= 8, starts
+    assert np.median(cos) > 0.9, cos  # and the agent sets off along its command

@@ -76,17 +76,13 @@ def load_world(checkpoint: str | Path, device: str = "cpu", inference: Sequence[
     inference options set on the loaded model, as ``sampo eval`` takes them (e.g.
     ``model.action_guidance=2``). Errors name the file and field."""
     from sampo.world.persist import (
-        CONFIG_FILE,
         apply_inference_overrides,
         load_pretrained,
         load_tokenizer,
+        model_dir,
     )
 
-    path = Path(checkpoint)
-    if not path.exists():
-        raise FileNotFoundError(f"{path}: world-model checkpoint not found")
-    if not (path / CONFIG_FILE).exists() and (path / "model" / CONFIG_FILE).exists():
-        path = path / "model"
+    path = model_dir(checkpoint)
     model = load_pretrained(path, device)
     apply_inference_overrides(model, list(inference))
     return model, load_tokenizer(path, device)

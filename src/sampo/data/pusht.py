@@ -49,6 +49,7 @@ class PolicyWeights:
     pusher: float = 0.35
     noisy_pusher: float = 0.2
     hold: float = 0.15
+    reach: float = 0.0  # ours, see sampo.data.pusht_policies; 0 keeps older datasets' draws
 
 
 @dataclass
@@ -172,6 +173,8 @@ def _collect_one(job: tuple[CollectConfig, int, str]) -> int:
 def _settings(cfg: CollectConfig) -> dict[str, Any]:
     d = asdict(cfg)
     d.pop("workers")
+    if not d["weights"]["reach"]:  # a dataset from before the reach policy keeps its settings
+        d["weights"].pop("reach")
     return d
 
 

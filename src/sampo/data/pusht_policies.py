@@ -10,7 +10,12 @@ from the agent's current position to its PD target, so the zero command means "h
 - ``hold``: the no-op command (stationary segments), with the small jitter a real controller's
   command carries (N(0, jitter^2) per axis, in simulator pixels; a_null stays 0). Without it,
   every near-null step would be exactly zero, where ACVF's residual vanishes by construction and
-  the no-op metrics (eq. 18, 32) would measure nothing.
+  the no-op metrics (eq. 18, 32) would measure nothing;
+- ``reach`` (ours): stand still for a few steps, then steer to a random nearby point (the PD
+  target held at that point, as a person steers in ``sampo play``), and again. Its moves start
+  from rest, as the episodes of policy ranking, MPC and play do. The other policies move
+  smoothly, so their command follows the agent's motion, and a standing start under a large
+  command is rare without them (0.6 % of the transitions of the quickstart's data).
 
 An episode is a sequence of segments, each run by one policy drawn by weight, so that every
 episode mixes free motion, contact-rich pushes and stationary segments.
@@ -24,7 +29,7 @@ import numpy as np
 
 # Centroid of the T block in its body frame (bar 120x30 above a 30x90 stem; gym-pusht geometry).
 BLOCK_CENTROID = (0.0, 40.7)
-POLICIES = ("random", "pusher", "noisy_pusher", "hold")
+POLICIES = ("random", "pusher", "noisy_pusher", "hold", "reach")  # new ones go last (seeds)
 
 
 @dataclass
@@ -98,6 +103,29 @@ class Hold:
         return self.rng.normal(0.0, self.jitter, size=2)
 
 
+class Reach:
+    """Stand still for 2 to 4 steps, then steer for 3 to 8 steps to a point up to ``reach``
+    away (the PD target held there), and again; points stay ``margin`` from the walls. Standing
+    commands carry the hold policy's jitter."""
+
+    def __init__(self, rng: np.random.Generator, jitter: float = 0.0, reach: float = 150.0,
+                 margin: float = 40.0) -> None:  # fmt: skip
+        self.rng, self.reach, self.margin, self.hold = rng, reach, margin, Hold(rng, jitter)
+        self.target: np.ndarray | None = None
+        self.left = int(rng.integers(2, 5))  # standing steps first
+
+    def __call__(self, s: SceneState) -> np.ndarray:
+        if self.left == 0:
+            if self.target is None:  # go
+                off = self.rng.uniform(-self.reach, self.reach, size=2)
+                self.target = np.clip(s.agent + off, self.margin, 512.0 - self.margin)
+                self.left = int(self.rng.integers(3, 9))
+            else:  # stand
+                self.target, self.left = None, int(self.rng.integers(2, 5))
+        self.left -= 1
+        return self.hold(s) if self.target is None else self.target - s.agent
+
+
 def make_policy(name: str, rng: np.random.Generator, hold_jitter: float = 0.0):
     if name == "random":
         return RandomMotion(rng)
@@ -107,4 +135,6 @@ def make_policy(name: str, rng: np.random.Generator, hold_jitter: float = 0.0):
         return Pusher(rng, noise=25.0)
     if name == "hold":
         return Hold(rng, hold_jitter)
+    if name == "reach":
+        return Reach(rng, hold_jitter)
     raise ValueError(f"unknown behaviour policy {name!r}; choose from {POLICIES}")

@@ -13,25 +13,11 @@ from sampo.data.store import EpisodeStore
 from sampo.evaluation.eval_data import resolve_latent_cache
 from sampo.tokenizer.autoencoder import Tokenizer
 from sampo.tokenizer.cache import LatentCache
-from sampo.world.persist import load_tokenizer
+from sampo.world.persist import CONFIG_FILE, load_tokenizer
+from sampo.world.persist import model_dir as resolve_checkpoint
 from sampo.world.world_model import WorldModel
 
-CONFIG_FILE = "world_model.json"
-
-
-def resolve_checkpoint(path: str | Path) -> Path:
-    """A saved world model (``world_model.json``) or a ``sampo train`` run directory (its
-    ``model/``)."""
-    path = Path(path)
-    for cand in (path, path / "model"):
-        if (cand / CONFIG_FILE).exists():
-            return cand
-    if not path.exists():
-        raise FileNotFoundError(f"{path}: checkpoint not found")
-    raise FileNotFoundError(
-        f"{path}: no {CONFIG_FILE} here or in {path / 'model'}; pass a directory written by "
-        "WorldModel.save_pretrained or a `sampo train` run directory"
-    )
+__all__ = ["CONFIG_FILE", "Loaded", "load", "model_summary", "resolve_checkpoint"]
 
 
 @dataclass

@@ -22,8 +22,8 @@ from sampo.engine.trainer import Trainer
 from sampo.tokenizer.frames import check_store_fits
 from sampo.tokenizer.pyramid import build_pyramid
 from sampo.world.distill import DISTILLED_FILE, DistillConfig, distill_loss, make_student
-from sampo.world.persist import CONFIG_FILE, load_pretrained, load_tokenizer
-from sampo.world.train import DataConfig, _open_cache, save_final_model, window_latents
+from sampo.world.persist import load_pretrained, load_tokenizer, model_dir
+from sampo.world.train import DataConfig, open_cache, save_final_model, window_latents
 from sampo.world.world_model import WorldModel
 
 
@@ -56,15 +56,6 @@ def load_distill_config(preset: str | None, overrides: list[str] | None = None) 
     return load_config(DistillRunConfig, base=base, overrides=overrides)
 
 
-def resolve_model_dir(path: str | Path) -> Path:
-    """A saved world model (``world_model.json``) or a run directory's ``model/``."""
-    path = Path(path)
-    for cand in (path, path / "model"):
-        if (cand / CONFIG_FILE).exists():
-            return cand
-    raise FileNotFoundError(f"{path}: no {CONFIG_FILE} here or in {path / 'model'}")
-
-
 class DistillObjective(Objective):
     """``L_distill`` on a batch of windows: the trained ``student`` (``model``) and the frozen
     ``teacher`` and tokenizer."""
@@ -95,7 +86,7 @@ def distill_world_model(
     tokenizer). Resumes from ``out``'s last checkpoint; the student is saved in ``out/model``."""
     cfg = cfg or DistillRunConfig()
     cfg.validate()
-    src = resolve_model_dir(teacher)
+    src = model_dir(teacher)
     teacher_model = load_pretrained(src)
     if not isinstance(teacher_model, WorldModel):
         raise ValueError(f"{src}: only a SAMPO++ world model has a flow sampler to distil")
@@ -107,7 +98,7 @@ def distill_world_model(
     check_store_fits(tok, store)
     if store.meta.action_free != (not teacher_model.cfg.action_conditioned):
         raise ValueError(f"{data}: its actions do not match the model at {src}")
-    latents = _open_cache(cache, tok, store)
+    latents = open_cache(cache, tok, store)
     d = cfg.data
     dataset = WindowDataset(
         store, d.split, d.context, d.horizon, stride=d.stride,

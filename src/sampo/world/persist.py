@@ -68,6 +68,21 @@ INFERENCE_ADDED: dict[str, object] = {
 NETWORK_ADDED: dict[str, object] = {"action_fourier": 0, "renderer_abs_pos": False}
 
 
+def model_dir(path) -> Path:
+    """The directory of a saved world model: ``path`` itself (it holds ``world_model.json``) or
+    the ``model/`` of a ``sampo train`` run directory."""
+    path = Path(path)
+    for cand in (path, path / "model"):
+        if (cand / CONFIG_FILE).exists():
+            return cand
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: checkpoint not found")
+    raise FileNotFoundError(
+        f"{path}: no {CONFIG_FILE} here or in {path / 'model'}; pass a directory written by "
+        "WorldModel.save_pretrained or a `sampo train` run directory"
+    )
+
+
 def read_model_meta(directory) -> dict:
     path = Path(directory) / CONFIG_FILE
     meta = read_json(path, what="world-model config")

@@ -126,7 +126,7 @@ def _load_tokenizer(path: str | Path):
     return tok
 
 
-def _open_cache(cache_dir: str | Path | None, tokenizer, store):
+def open_cache(cache_dir: str | Path | None, tokenizer, store):
     """The latent cache if one is given (it must match), else None (on-the-fly encoding)."""
     if cache_dir is None:
         return None
@@ -246,7 +246,7 @@ def train_world_model(
     store = EpisodeStore.open(data)
     tok = _load_tokenizer(tokenizer)
     check_store_fits(tok, store)
-    latents = _open_cache(cache, tok, store)
+    latents = open_cache(cache, tok, store)
     cfg = replace(cfg, model=fit_model_config(cfg.model, tok, store))
     cfg.validate()
     ro = cfg.rollout

@@ -1,0 +1,146 @@
+"""Benchmark (ours): does the imagined agent go where it is sent from a standing start?
+
+What ``sampo play``'s browser test measures, without the browser, over more starts: a
+:class:`~sampo.apps.play.session.PlaySession` is reset from the real gym-pusht simulator (seeded
+initial frame plus one held step: the agent stands still), a target point is put ``--offset``
+world units beside the agent in each of ``--directions`` directions, and the session runs
+``--frames`` frames towards it: the real simulator's agent is steered there by
+``a_t = clip(target - agent_t)`` from its own position, and the world model imagines the same
+actions from the same two context frames (so an error of the model cannot feed back into the
+actions, as it does in the page, where the agent's position is read from the imagined frame).
+Per start and
+direction the agent's displacement along the direction is read by the colour finder
+(:mod:`sampo.data.pusht_detect`) on the imagined and on the real frames.
+
+Reported: the mean imagined and real displacement, their ratio (the *steering gain*: 1 = the
+imagined agent goes as far as the real one), the share of (start, direction) pairs where the
+imagined agent went towards the target by more than 8 world units (a pixel at 64x64; the browser
+test's threshold), and the share where the imagined agent was lost (not found in the frame).
+Episodes of policy ranking and MPC start this way too (from a reset, the agent at rest).
+
+    python benchmarks/steer_from_rest.py [CHECKPOINT] [--data DIR] [--starts 8] [--frames 6]
+
+Writes ``--out`` (default benchmarks/results/steer_from_rest.json) atomically.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import shlex
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from sampo.apps.play import load_play_world
+from sampo.apps.play.session import WORLD, PlaySession
+from sampo.core.io import atomic_write_json
+from sampo.data.pusht_detect import detect
+
+RESULTS = Path(__file__).parent / "results"
+TOWARD = 8.0  # world units: a pixel of a 64x64 frame (the browser test's threshold)
+
+
+def agent(frame: np.ndarray) -> np.ndarray:
+    return np.asarray(detect(frame).agent, dtype=np.float64)
+
+
+def steer(session: PlaySession, seed: int, d: np.ndarray, offset: float, frames: int) -> dict:
+    """Reset from ``seed``; the real simulator steers its agent to a point ``offset`` units along
+    ``d`` (the PD target held there: ``a_t = clip(target - agent_t)`` from the real agent's
+    position), and the world model imagines the same actions from the same context."""
+    r = session.reset(seed)
+    im0, re0 = agent(r.imagined), agent(r.real)
+    u = session.sim.unwrapped
+    target = np.clip(np.asarray(u.agent.position, np.float64) + offset * d, 0.0, WORLD)
+    lo, hi = (np.asarray(x, np.float64) for x in (session.world.meta.action_low,
+                                                  session.world.meta.action_high))  # fmt: skip
+    for _ in range(frames):
+        a = np.clip(target - np.asarray(u.agent.position, np.float64), lo, hi)
+        imagined_frame, *_ = session.env.step(a.astype(np.float32))
+        obs, *_ = session.sim.step(np.clip(np.asarray(u.agent.position) + a, 0.0, WORLD))
+    im1, re1 = agent(imagined_frame), agent(obs["pixels"])
+    imagined = float((im1 - im0) @ d) if np.isfinite(im1).all() and np.isfinite(im0).all() else None
+    real = float((re1 - re0) @ d) if np.isfinite(re1).all() and np.isfinite(re0).all() else None
+    return {"seed": seed, "direction": d.round(3).tolist(), "imagined": imagined, "real": real}
+
+
+def summarise(rows: list[dict]) -> dict:
+    both = [r for r in rows if r["imagined"] is not None and r["real"] is not None]
+    real_known = [r for r in rows if r["real"] is not None]
+    im = np.array([r["imagined"] for r in both]) if both else np.zeros(0)
+    re = np.array([r["real"] for r in both]) if both else np.zeros(0)
+    return {
+        "pairs": len(rows),
+        "found_pairs": len(both),
+        "imagined_mean": round(float(im.mean()), 2) if both else None,
+        "real_mean": round(float(re.mean()), 2) if both else None,
+        "steering_gain": round(float(im.sum() / re.sum()), 3) if both and re.sum() > 0 else None,
+        "toward_share": round(
+            sum(r["imagined"] is not None and r["imagined"] > TOWARD for r in rows) / len(rows), 3
+        ),
+        "real_toward_share": round(
+            sum(r["real"] is not None and r["real"] > TOWARD for r in rows) / len(rows), 3
+        ),
+        "imagined_lost_share": round(
+            sum(r["imagined"] is None for r in real_known) / max(len(real_known), 1), 3
+        ),
+    }
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("checkpoint", nargs="?", default=None, help="default: the shipped model")
+    ap.add_argument("--data", type=Path, default=None,
+                    help="episode store, for a checkpoint without dataset metadata")  # fmt: skip
+    ap.add_argument("--starts", type=int, default=8, help="reset seeds 0..N-1")
+    ap.add_argument("--directions", type=int, default=4, help="evenly spaced, from +x")
+    ap.add_argument("--offset", type=float, default=80.0, help="world units to the target")
+    ap.add_argument("--frames", type=int, default=6, help="frames run towards each target")
+    ap.add_argument("--ode-steps", type=int, nargs="+", default=None,
+                    help="per scale (default: the play setting, else the model's)")  # fmt: skip
+    ap.add_argument("--threads", type=int, default=None)
+    ap.add_argument("--out", type=Path, default=RESULTS / "steer_from_rest.json")
+    args = ap.parse_args(argv)
+    if min(args.starts, args.directions, args.frames) < 1 or args.offset <= 0:
+        ap.error("--starts, --directions, --frames must be >= 1 and --offset > 0")
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    world = load_play_world(args.checkpoint, data=args.data, ode_steps=args.ode_steps)
+    session = PlaySession(world, real=True)
+    t0 = time.perf_counter()
+    rows = []
+    for seed in range(args.starts):
+        for k in range(args.directions):
+            ang = 2 * np.pi * k / args.directions
+            d = np.array([np.cos(ang), np.sin(ang)])
+            rows.append(steer(session, seed, d, args.offset, args.frames))
+    session.close()
+    out = {
+        "benchmark": "steer_from_rest",
+        "command": "python " + " ".join(shlex.quote(a) for a in sys.argv),
+        "checkpoint": str(args.checkpoint or "pretrained:pusht"),
+        "ode_steps": list(world.ode_steps) or list(world.model.cfg.ode_steps),
+        "settings": {k: getattr(args, k) for k in ("starts", "directions", "offset", "frames")},
+        "summary": summarise(rows),
+        "rows": rows,
+        "seconds": round(time.perf_counter() - t0, 1),
+        "machine": {
+            "cpus": os.cpu_count(),
+            "threads": torch.get_num_threads(),
+            "load_1min": round(os.getloadavg()[0], 2),
+            "python": platform.python_version(),
+            "torch": torch.__version__,
+        },
+    }
+    atomic_write_json(args.out, out)
+    print(out["summary"])
+    return out
+
+
+if __name__ == "__main__":
+    main()
