@@ -8,17 +8,18 @@ world units beside the agent in each of ``--directions`` directions, and the ses
 ``a_t = clip(target - agent_t)`` from its own position, and the world model imagines the same
 actions from the same two context frames (so an error of the model cannot feed back into the
 actions, as it does in the page, where the agent's position is read from the imagined frame).
-Per start and
-direction the agent's displacement along the direction is read by the colour finder
-(:mod:`sampo.data.pusht_detect`) on the imagined and on the real frames.
+Per start and direction the agent's displacement along the direction is read by the colour
+finder (:mod:`sampo.data.pusht_detect`) on the imagined and on the real frames.
 
-Reported: the mean imagined and real displacement, their ratio (the *steering gain*: 1 = the
-imagined agent goes as far as the real one), the share of (start, direction) pairs where the
-imagined agent went towards the target by more than 8 world units (a pixel at 64x64; the browser
-test's threshold), and the share where the imagined agent was lost (not found in the frame).
+Reported: the mean imagined and real displacement and their ratio (the *steering gain*: 1 = the
+imagined agent goes as far as the real one); the median of the per-pair ratio and the share of
+pairs whose imagined displacement is within half of the real one (``follows_share``), both
+robust to a finder that jumps to a spurious blob; the share of pairs where the imagined agent
+went towards the target by more than 8 world units (a pixel at 64x64, the browser test's
+threshold); and the share where the imagined agent was lost (not found in the frame).
 Episodes of policy ranking and MPC start this way too (from a reset, the agent at rest).
 
-    python benchmarks/steer_from_rest.py [CHECKPOINT] [--data DIR] [--starts 8] [--frames 6]
+    python benchmarks/steer_from_rest.py [CHECKPOINT] [model.KEY=VALUE ...] [--data DIR]
 
 Writes ``--out`` (default benchmarks/results/steer_from_rest.json) atomically.
 """
@@ -80,6 +81,19 @@ def summarise(rows: list[dict]) -> dict:
         "imagined_mean": round(float(im.mean()), 2) if both else None,
         "real_mean": round(float(re.mean()), 2) if both else None,
         "steering_gain": round(float(im.sum() / re.sum()), 3) if both and re.sum() > 0 else None,
+        # robust to a finder that jumps to a spurious blob: the median ratio, and the share of
+        # pairs whose imagined displacement is within half of the real one either way
+        "median_ratio": round(float(np.median(im / np.maximum(re, 1.0))), 3) if both else None,
+        "follows_share": round(
+            sum(
+                r["imagined"] is not None
+                and r["real"] is not None
+                and abs(r["imagined"] - r["real"]) <= 0.5 * abs(r["real"])
+                for r in rows
+            )
+            / len(rows),
+            3,
+        ),  # fmt: skip
         "toward_share": round(
             sum(r["imagined"] is not None and r["imagined"] > TOWARD for r in rows) / len(rows), 3
         ),
@@ -95,6 +109,8 @@ def summarise(rows: list[dict]) -> dict:
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("checkpoint", nargs="?", default=None, help="default: the shipped model")
+    ap.add_argument("inference", nargs="*", metavar="model.KEY=VALUE",
+                    help="inference options, as sampo eval takes them")  # fmt: skip
     ap.add_argument("--data", type=Path, default=None,
                     help="episode store, for a checkpoint without dataset metadata")  # fmt: skip
     ap.add_argument("--starts", type=int, default=8, help="reset seeds 0..N-1")
@@ -110,7 +126,11 @@ def main(argv=None) -> dict:
         ap.error("--starts, --directions, --frames must be >= 1 and --offset > 0")
     if args.threads:
         torch.set_num_threads(args.threads)
-    world = load_play_world(args.checkpoint, data=args.data, ode_steps=args.ode_steps)
+    given = [args.checkpoint] if args.checkpoint else []
+    if given and "=" in given[0]:  # an option, not a checkpoint
+        args.inference, args.checkpoint = given + args.inference, None
+    world = load_play_world(args.checkpoint, data=args.data, ode_steps=args.ode_steps,
+                            inference=args.inference)  # fmt: skip
     session = PlaySession(world, real=True)
     t0 = time.perf_counter()
     rows = []
@@ -125,6 +145,7 @@ def main(argv=None) -> dict:
         "command": "python " + " ".join(shlex.quote(a) for a in sys.argv),
         "checkpoint": str(args.checkpoint or "pretrained:pusht"),
         "ode_steps": list(world.ode_steps) or list(world.model.cfg.ode_steps),
+        "inference": list(args.inference),
         "settings": {k: getattr(args, k) for k in ("starts", "directions", "offset", "frames")},
         "summary": summarise(rows),
         "rows": rows,

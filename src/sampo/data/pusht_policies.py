@@ -15,7 +15,7 @@ from the agent's current position to its PD target, so the zero command means "h
   target held at that point, as a person steers in ``sampo play``), and again. Its moves start
   from rest, as the episodes of policy ranking, MPC and play do. The other policies move
   smoothly, so their command follows the agent's motion, and a standing start under a large
-  command is rare without them (0.6 % of the transitions of the quickstart's data).
+  command is rare without them (0.7 % of the quickstart data's training transitions).
 
 An episode is a sequence of segments, each run by one policy drawn by weight, so that every
 episode mixes free motion, contact-rich pushes and stationary segments.
