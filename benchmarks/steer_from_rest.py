@@ -14,9 +14,10 @@ finder (:mod:`sampo.data.pusht_detect`) on the imagined and on the real frames.
 Reported: the mean imagined and real displacement and their ratio (the *steering gain*: 1 = the
 imagined agent goes as far as the real one); the median of the per-pair ratio and the share of
 pairs whose imagined displacement is within half of the real one (``follows_share``), both
-robust to a finder that jumps to a spurious blob; the share of pairs where the imagined agent
-went towards the target by more than 8 world units (a pixel at 64x64, the browser test's
-threshold); and the share where the imagined agent was lost (not found in the frame).
+robust to a finder that jumps to a spurious blob (``jump_share`` counts such jumps); the share
+of pairs where the imagined agent went towards the target by more than 8 world units (a pixel
+at 64x64, the browser test's threshold); and the share where the imagined agent was lost (not
+found in the frame).
 Episodes of policy ranking and MPC start this way too (from a reset, the agent at rest).
 
     python benchmarks/steer_from_rest.py [CHECKPOINT] [model.KEY=VALUE ...] [--data DIR]
@@ -71,38 +72,40 @@ def steer(session: PlaySession, seed: int, d: np.ndarray, offset: float, frames:
 
 
 def summarise(rows: list[dict]) -> dict:
+    """Means and ratios over the pairs where both agents were found; the median ratio over those
+    where the real agent moved more than ``TOWARD``. A *jump*: an imagined displacement larger
+    than 1.5 times the largest real one, which a physical agent cannot make (the finder took a
+    spurious blob); jumps stay in the means and are counted."""
     both = [r for r in rows if r["imagined"] is not None and r["real"] is not None]
     real_known = [r for r in rows if r["real"] is not None]
-    im = np.array([r["imagined"] for r in both]) if both else np.zeros(0)
-    re = np.array([r["real"] for r in both]) if both else np.zeros(0)
+    im = np.array([r["imagined"] for r in both], dtype=np.float64)
+    re = np.array([r["real"] for r in both], dtype=np.float64)
+    moved = re > TOWARD
+    limit = 1.5 * float(np.abs(re).max()) if both else 0.0
+    n = len(rows)
+
+    def share(ok) -> float:
+        return round(sum(1 for r in rows if ok(r)) / n, 3)
+
+    def known(r) -> bool:
+        return r["imagined"] is not None and r["real"] is not None
+
     return {
-        "pairs": len(rows),
+        "pairs": n,
         "found_pairs": len(both),
         "imagined_mean": round(float(im.mean()), 2) if both else None,
         "real_mean": round(float(re.mean()), 2) if both else None,
         "steering_gain": round(float(im.sum() / re.sum()), 3) if both and re.sum() > 0 else None,
-        # robust to a finder that jumps to a spurious blob: the median ratio, and the share of
-        # pairs whose imagined displacement is within half of the real one either way
-        "median_ratio": round(float(np.median(im / np.maximum(re, 1.0))), 3) if both else None,
-        "follows_share": round(
-            sum(
-                r["imagined"] is not None
-                and r["real"] is not None
-                and abs(r["imagined"] - r["real"]) <= 0.5 * abs(r["real"])
-                for r in rows
-            )
-            / len(rows),
-            3,
+        "median_ratio": round(float(np.median(im[moved] / re[moved])), 3) if moved.any() else None,
+        "follows_share": share(
+            lambda r: known(r) and abs(r["imagined"] - r["real"]) <= 0.5 * abs(r["real"])
         ),  # fmt: skip
-        "toward_share": round(
-            sum(r["imagined"] is not None and r["imagined"] > TOWARD for r in rows) / len(rows), 3
-        ),
-        "real_toward_share": round(
-            sum(r["real"] is not None and r["real"] > TOWARD for r in rows) / len(rows), 3
-        ),
+        "toward_share": share(lambda r: r["imagined"] is not None and r["imagined"] > TOWARD),
+        "real_toward_share": share(lambda r: r["real"] is not None and r["real"] > TOWARD),
         "imagined_lost_share": round(
             sum(r["imagined"] is None for r in real_known) / max(len(real_known), 1), 3
         ),
+        "jump_share": share(lambda r: known(r) and abs(r["imagined"]) > limit),
     }
 
 
@@ -121,16 +124,18 @@ def main(argv=None) -> dict:
                     help="per scale (default: the play setting, else the model's)")  # fmt: skip
     ap.add_argument("--threads", type=int, default=None)
     ap.add_argument("--out", type=Path, default=RESULTS / "steer_from_rest.json")
-    args = ap.parse_args(argv)
+    args = ap.parse_intermixed_args(argv)
     if min(args.starts, args.directions, args.frames) < 1 or args.offset <= 0:
         ap.error("--starts, --directions, --frames must be >= 1 and --offset > 0")
     if args.threads:
         torch.set_num_threads(args.threads)
     given = [args.checkpoint] if args.checkpoint else []
-    if given and "=" in given[0]:  # an option, not a checkpoint
+    if given and given[0].startswith("model."):  # an option, not a checkpoint
         args.inference, args.checkpoint = given + args.inference, None
     world = load_play_world(args.checkpoint, data=args.data, ode_steps=args.ode_steps,
                             inference=args.inference)  # fmt: skip
+    if not world.pusht:
+        ap.error("the checkpoint's dataset is not PushT (gym-pusht, actions dx, dy)")
     session = PlaySession(world, real=True)
     t0 = time.perf_counter()
     rows = []
@@ -142,7 +147,8 @@ def main(argv=None) -> dict:
     session.close()
     out = {
         "benchmark": "steer_from_rest",
-        "command": "python " + " ".join(shlex.quote(a) for a in sys.argv),
+        "command": "python "
+        + " ".join(shlex.quote(a) for a in [sys.argv[0], *(argv or sys.argv[1:])]),
         "checkpoint": str(args.checkpoint or "pretrained:pusht"),
         "ode_steps": list(world.ode_steps) or list(world.model.cfg.ode_steps),
         "inference": list(args.inference),

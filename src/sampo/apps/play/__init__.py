@@ -25,6 +25,7 @@ def load_play_world(checkpoint=None, data=None, ode_steps=None, dtype=None,
     from sampo.control.world_spec import load_world
     from sampo.core.io import read_json
     from sampo.data.store import EpisodeStore
+    from sampo.world.persist import model_dir
 
     ckpt = resolve_checkpoint(checkpoint)
     model, tok = load_world(ckpt, inference=inference)
@@ -32,7 +33,7 @@ def load_play_world(checkpoint=None, data=None, ode_steps=None, dtype=None,
     given = any(str(i).startswith("model.ode_steps") for i in inference)
     if not ode_steps and not given and card_path.exists():  # a shipped model's play setting
         ode_steps = ((read_json(card_path, "model card") or {}).get("play") or {}).get("ode_steps")
-    info = read_dataset_info(ckpt if (Path(ckpt) / "world_model.json").exists() else ckpt / "model")
+    info = read_dataset_info(model_dir(ckpt))
     store = EpisodeStore.open(data) if data else None
     if store is None and info is None:
         raise ValueError(f"--data: {ckpt} carries no dataset metadata; give its episode store")
