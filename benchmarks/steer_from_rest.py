@@ -64,8 +64,8 @@ def steer(session: PlaySession, seed: int, d: np.ndarray, offset: float, frames:
     for _ in range(frames):
         a = np.clip(target - np.asarray(u.agent.position, np.float64), lo, hi)
         imagined_frame, *_ = session.env.step(a.astype(np.float32))
-        obs, *_ = session.sim.step(np.clip(np.asarray(u.agent.position) + a, 0.0, WORLD))
-    im1, re1 = agent(imagined_frame), agent(obs["pixels"])
+        real_frame = session.real_step(a)
+    im1, re1 = agent(imagined_frame), agent(real_frame)
     imagined = float((im1 - im0) @ d) if np.isfinite(im1).all() and np.isfinite(im0).all() else None
     real = float((re1 - re0) @ d) if np.isfinite(re1).all() and np.isfinite(re0).all() else None
     return {"seed": seed, "direction": d.round(3).tolist(), "imagined": imagined, "real": real}
@@ -76,7 +76,11 @@ def summarise(rows: list[dict]) -> dict:
     where the real agent moved more than ``TOWARD``. A *jump*: an imagined displacement larger
     than 1.5 times the largest real one, which a physical agent cannot make (the finder took a
     spurious blob); jumps stay in the means and are counted."""
-    both = [r for r in rows if r["imagined"] is not None and r["real"] is not None]
+
+    def known(r) -> bool:
+        return r["imagined"] is not None and r["real"] is not None
+
+    both = [r for r in rows if known(r)]
     real_known = [r for r in rows if r["real"] is not None]
     im = np.array([r["imagined"] for r in both], dtype=np.float64)
     re = np.array([r["real"] for r in both], dtype=np.float64)
@@ -86,9 +90,6 @@ def summarise(rows: list[dict]) -> dict:
 
     def share(ok) -> float:
         return round(sum(1 for r in rows if ok(r)) / n, 3)
-
-    def known(r) -> bool:
-        return r["imagined"] is not None and r["real"] is not None
 
     return {
         "pairs": n,

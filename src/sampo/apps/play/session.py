@@ -160,7 +160,7 @@ class PlaySession:
             latency = (time.perf_counter() - t0) * 1e3
         if self.world.pusht:
             self._update_agent(frame, info)
-        real = self._real_step(a) if self.real_on else None
+        real = self.real_step(a) if self.real_on else None
         self.steps += 1
         self.last = StepResult(frame, real, a, self._agent(), latency, float(reward),
                                info.get("success_prob"), self.steps)  # fmt: skip
@@ -183,7 +183,9 @@ class PlaySession:
                 self.agent = np.clip(np.asarray(pos, np.float64), 0.0, WORLD)
                 return
 
-    def _real_step(self, a: np.ndarray) -> np.ndarray | None:
+    def real_step(self, a: np.ndarray) -> np.ndarray | None:
+        """The real simulator's next frame under the raw action ``a`` (a PD target at the agent's
+        own position plus ``a``); None without a real simulator."""
         if self.sim is None:
             return None
         u = self.sim.unwrapped
