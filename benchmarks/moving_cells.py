@@ -68,7 +68,8 @@ def predict_next(model, clip, before, action, true_coarse: bool, seed: int = 0):
     for s in range(len(clip)):
         x0 = initial_noise(model.cfg, s, action.shape[0], action.device, generator=g)
         coarse = [z[:, 2] for z in clip[:s]] if true_coarse else out
-        out.append(model.sample_scale(x0, s, coarse, history[s], states[s], action).x1)
+        fine = clip[-1][:, 1]  # z_t^S (coarse_fine_context)
+        out.append(model.sample_scale(x0, s, coarse, history[s], states[s], action, fine=fine).x1)
     return out
 
 

@@ -12,11 +12,28 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from sampo.core.precision import bf16_supported
 from sampo.world.packed import PackedLinear
 from sampo.world.sampler import sampler_for, supports
 from tests.world.testkit import actions, perturb, pyramid, tiny_model
 
 TC, HORIZON = 2, 3
+# Where a product's bits depend on the CPU: the kernels of an AVX-512 / AMX CPU give the
+# reference's bits; an AVX2-only CPU (AMD EPYC here) sums in another order by shape and, with no
+# bf16 units, emulates bf16 with results that depend on the buffers' layout.
+AVX512 = torch.backends.cpu.get_cpu_capability().startswith("AVX512")
+NATIVE_BF16 = bf16_supported("cpu")
+
+
+def _same(a: torch.Tensor, b: torch.Tensor, exact: bool, ulps: int = 4) -> bool:
+    """Bit-identical where ``exact``, else within ``ulps`` units of the dtype's rounding of the
+    largest value."""
+    if exact:
+        return torch.equal(a, b)
+    ulp = torch.finfo(a.dtype).eps * float(a.abs().max())
+    return float((a.float() - b.float()).abs().max()) <= ulps * ulp
+
+
 CONFIGS = {
     "acvf": dict(),
     "heun_delta_history": dict(ode_solver="heun", flow_target="delta", renderer_history=2),
@@ -27,6 +44,7 @@ CONFIGS = {
     "fourier_abs_pos": dict(action_fourier=3, renderer_abs_pos=True),
     "acvf_guided": dict(action_guidance=2.0),
     "adaln_guided_heun": dict(action_mode="adaln", action_guidance=0.5, ode_solver="heun"),
+    "fine_context_no_coarse": dict(coarse_fine_context=True, coarse_condition="none"),
 }
 
 
@@ -77,7 +95,10 @@ def test_fp32_fast_path_matches_to_float32_rounding(name):
 
 def test_fp32_velocity_network_is_bit_identical_on_one_step():
     """With one time and batch 1 the time table has the reference's row counts: the restructured
-    network (held weights, one-call rotary, value-only single-token attention) is then exact."""
+    network (held weights, one-call rotary, value-only single-token attention) then computes the
+    same products: exact on an AVX-512 / AMX CPU. On an AVX2-only CPU the prepacked weights'
+    kernel sums the 64 tokens of the 8x8 scale in another order (measured: 1.2e-6 at a largest
+    value of 5.5, 2.5 float32 ulps there), so there the check allows 8 ulps of the largest."""
     model = _model()
     r, sampler = model.renderer, sampler_for(model, torch.float32)
     for s, side in enumerate(model.cfg.scales):
@@ -88,8 +109,8 @@ def test_fp32_velocity_network_is_bit_identical_on_one_step():
             plan = r.prepare([ctx], state, act, [s])
             want = r.velocity([x], torch.full((1, 1), tau), plan)
             got = sampler.velocity(x, plan, sampler.time_table(plan, torch.tensor([tau]))[0])
-        assert torch.equal(want.velocity[0], got[0])
-        assert torch.equal(want.control_residual[0], got[2])
+        assert _same(want.velocity[0], got[0], AVX512, ulps=8)
+        assert _same(want.control_residual[0], got[2], AVX512, ulps=8)
 
 
 @pytest.mark.parametrize("name", ["acvf", "heun_delta_history"])
@@ -170,10 +191,12 @@ def test_packed_linear_gives_the_bits_of_f_linear(dtype, bias):
         x = torch.randn(shape).to(dtype)
         assert torch.equal(packed(x), F.linear(x, w, b))
         assert torch.equal(value(x), F.linear(x, w[24:], None if b is None else b[24:]))
-    xt = torch.randn(7, 2, 24).to(dtype).transpose(0, 1)  # non-contiguous: made row-major
-    assert torch.equal(packed(xt), F.linear(xt.contiguous(), w, b))
+    # non-contiguous: made row-major (emulated bf16 may round a copied buffer otherwise)
+    exact = dtype == torch.float32 or NATIVE_BF16
+    xt = torch.randn(7, 2, 24).to(dtype).transpose(0, 1)
+    assert _same(packed(xt), F.linear(xt.contiguous(), w, b), exact, ulps=1)
     x1 = torch.randn(1, 24, 1).to(dtype).transpose(1, 2)  # one token of a (B, C, 1, 1) map
-    assert torch.equal(packed(x1), F.linear(x1.contiguous(), w, b))
+    assert _same(packed(x1), F.linear(x1.contiguous(), w, b), exact, ulps=1)
 
 
 def test_a_bf16_residual_stream_stays_within_the_fused_bound():

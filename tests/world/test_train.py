@@ -4,6 +4,7 @@ tokenizer, from the latent cache or with on-the-fly encoding, with held-out chec
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import pytest
 import torch
@@ -13,6 +14,7 @@ from sampo.core.config import ConfigError
 from sampo.data.store import EpisodeStore
 from sampo.tokenizer.cache import encode_dataset
 from sampo.world import WorldModel
+from sampo.world.finetune import load_init
 from sampo.world.persist import load_tokenizer
 from sampo.world.train import load_world_config, train_world_model
 from tests.helpers.tiny_world import TINY_MODEL, tiny_tokenizer, write_square_store
@@ -156,3 +158,44 @@ def test_one_step_checks_split_off_the_windows_in_which_nothing_moves(world):
         static * PSNR_CAP_DB + (1 - static) * m["val_copy_last_psnr_moving"], rel=1e-5
     )
     assert m["val_copy_last_psnr_moving"] < PSNR_CAP_DB
+
+
+def test_init_starts_from_a_saved_models_weights_and_refuses_another_network(world):
+    """``sampo train --init MODEL``: fine-tuning starts from MODEL's weights (at lr 1e-12 the run
+    saves them unchanged up to rounding); a zero-initialised network option switched on for the
+    fine-tuning starts at zero beside MODEL's other weights; a model of another network or
+    another tokenizer is refused with the file named."""
+    quiet = ["train.eval_every=0", "train.sample_every=0", "data.eval_clips=0"]
+    cfg = load_world_config(None, [*TINY, *quiet])
+    base = world / "init-base"
+    train_world_model(world / "data", base, world / "tok", cfg, cache=world / "latents")
+    src = WorldModel.from_pretrained(base / "model").state_dict()
+    tuned = world / "init-tuned"
+    rc = main(["train", "--data", str(world / "data"), "--tokenizer", str(world / "tok"),
+               "--cache", str(world / "latents"), "--out", str(tuned), "--init", str(base),
+               *TINY, *quiet, "train.lr=1e-12", "train.ema_decay=0"])  # fmt: skip
+    assert rc == 0
+    got = WorldModel.from_pretrained(tuned / "model").state_dict()
+    assert all(torch.allclose(v, got[k], rtol=0, atol=1e-9) for k, v in src.items())
+    torch.manual_seed(cfg.train.seed)  # the run's own initialisation, which --init replaced
+    fresh = WorldModel(WorldModel.from_pretrained(base / "model").cfg).state_dict()
+    assert any(not torch.allclose(v, got[k], atol=1e-6) for k, v in fresh.items())
+    # coarse_fine_context's projections start at zero, everything else at the saved weights
+    fp = load_tokenizer(base / "model").fingerprint()
+    model = WorldModel(replace(WorldModel.from_pretrained(base / "model").cfg,
+                               coarse_fine_context=True))  # fmt: skip
+    with pytest.warns(UserWarning, match="start at zero"):
+        load_init(model, base, fp)
+    state = model.state_dict()
+    added = [k for k in state if k not in src]
+    assert added and all(k.startswith("renderer.fine_proj.") and not state[k].any() for k in added)
+    assert all(torch.equal(v, state[k]) for k, v in src.items())
+    wider = load_world_config(None, [*TINY, *quiet, "model.renderer_dim=48"])
+    with pytest.raises(ValueError, match="world_model.safetensors"):
+        train_world_model(world / "data", world / "init-wider", world / "tok", wider,
+                          cache=world / "latents", init=base)  # fmt: skip
+    meta = json.loads((base / "model" / "world_model.json").read_text())
+    meta["tokenizer"]["fingerprint"] = "0" * 16  # as if trained with another tokenizer
+    (base / "model" / "world_model.json").write_text(json.dumps(meta))
+    with pytest.raises(ValueError, match="world_model.json: field 'tokenizer.fingerprint'"):
+        load_init(WorldModel(model.cfg), base, fp)

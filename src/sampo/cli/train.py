@@ -28,6 +28,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="DIR",
         help="latent cache from `sampo encode` (else frames are encoded on the fly)",
     )
+    p.add_argument(
+        "--init",
+        metavar="MODEL",
+        help="start from the weights of this saved world model, run directory or "
+        "pretrained:NAME (fine-tuning; every tensor must match the run's network)",
+    )
     p.set_defaults(func=cmd_train)
 
     d = sub.add_parser(
@@ -63,7 +69,14 @@ def cmd_train(args: argparse.Namespace) -> int:
 
     require(args, "data", "out")
     cfg = load_world_config(args.preset, args.overrides)
-    result = train_world_model(args.data, args.out, args.tokenizer, cfg, cache=args.cache)
+    init = None
+    if args.init:
+        from sampo.control.pretrained import resolve_checkpoint
+
+        init = resolve_checkpoint(args.init)
+    result = train_world_model(
+        args.data, args.out, args.tokenizer, cfg, cache=args.cache, init=init
+    )
     print(
         json.dumps(
             {

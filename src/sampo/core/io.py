@@ -107,10 +107,14 @@ def state_fingerprint(config: dict, state: dict[str, Any]) -> str:
     return h.hexdigest()[:16]
 
 
-def load_checked_state(weights: Path, model: Any, what: str, config_file: Path) -> None:
+def load_checked_state(
+    weights: Path, model: Any, what: str, config_file: Path, zero_init_missing: tuple = ()
+) -> list[str]:
     """Load the safetensors file ``weights`` into ``model`` after checking it: present, readable,
     the tensors the model's config (from ``config_file``) needs with their shapes, all finite.
-    Every error names the file; ``what`` names the kind of weights ("tokenizer", ...)."""
+    Every error names the file; ``what`` names the kind of weights ("tokenizer", ...).
+    ``zero_init_missing``: name prefixes of tensors the file may lack where the model's value is
+    all zeros (an addition that starts as the network without it); returns the names so kept."""
     import torch
     from safetensors import SafetensorError
     from safetensors.torch import load as load_safetensors_bytes
@@ -131,6 +135,8 @@ def load_checked_state(weights: Path, model: Any, what: str, config_file: Path) 
         raise ValueError(f"{weights}: corrupt {what} weights ({exc})") from None
     expected = model.state_dict()
     missing = sorted(set(expected) - set(state))
+    kept = [k for k in missing if k.startswith(tuple(zero_init_missing)) and not expected[k].any()]
+    missing = [k for k in missing if k not in kept]
     unexpected = sorted(set(state) - set(expected))
     if missing or unexpected:
         raise ValueError(f"{weights}: missing tensors {missing[:5]}, unexpected {unexpected[:5]}")
@@ -142,4 +148,5 @@ def load_checked_state(weights: Path, model: Any, what: str, config_file: Path) 
             )
         if t.is_floating_point() and not torch.isfinite(t).all():
             raise ValueError(f"{weights}: tensor {name!r} holds NaN or inf")
-    model.load_state_dict(state)
+    model.load_state_dict({**{k: expected[k] for k in kept}, **state})
+    return kept

@@ -131,6 +131,7 @@ def control_split(
     history: torch.Tensor,
     state: torch.Tensor,
     action: torch.Tensor,
+    fine: torch.Tensor | None = None,
 ) -> ControlSplit:
     """``v(x_tau, tau, a)`` and ``v(x_tau, tau, a_∅)`` (ā = 0) of the whole network.
 
@@ -140,9 +141,9 @@ def control_split(
     drift head reads, so the head's "drift" changes with the action and its residual is only part
     of the action's effect; a passive model (concat, AdaLN, cross-attention) has no split at all.
     ``v(., a_∅)`` does not depend on ``a`` in any mode."""
-    v = model.velocity(x_tau, flow_time, scale, coarse, history, state, action).velocity[0]
+    v = model.velocity(x_tau, flow_time, scale, coarse, history, state, action, fine).velocity[0]
     null = torch.zeros_like(action)
-    v0 = model.velocity(x_tau, flow_time, scale, coarse, history, state, null).velocity[0]
+    v0 = model.velocity(x_tau, flow_time, scale, coarse, history, state, null, fine).velocity[0]
     v, v0 = v.float(), v0.float()
     return ControlSplit(v, v0, v.double() - v0.double())
 
@@ -182,6 +183,7 @@ def flow_probe(model, anchors: Anchors, seed: int, dtype: str | None = None) -> 
     with inference_autocast(dtype or cfg.inference_dtype, dev):
         states = model.predict_states(ctx, past)  # [(B, Tc, D)]
         coarse: list[torch.Tensor] = []
+        fine = ctx[-1][:, -1]  # the last context frame's finest scale (coarse_fine_context)
         for s, side in enumerate(cfg.scales):
             history = model.history_frames([ctx[s][:, i] for i in range(tc)])
             h = states[s][:, -1]
@@ -191,9 +193,10 @@ def flow_probe(model, anchors: Anchors, seed: int, dtype: str | None = None) -> 
             for k in range(n):
                 tau = k / n
                 if action is None:
-                    v = model.velocity(x, tau, s, coarse, history, h, None).velocity[0].float()
+                    v = model.velocity(x, tau, s, coarse, history, h, None, fine).velocity[0]
+                    v = v.float()
                 else:
-                    split = control_split(model, x, tau, s, coarse, history, h, action)
+                    split = control_split(model, x, tau, s, coarse, history, h, action, fine)
                     v = split.velocity
                     e_s.append(action_energy(split.velocity, split.drift))
                     r_s.append(noop_residual(split.control, split.drift))

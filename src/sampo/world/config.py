@@ -30,6 +30,7 @@ NEGATIVES = ("temporal", "in_batch")
 TAU_SAMPLINGS = ("uniform", "logit_normal")
 DTYPES = ("auto", "float32", "bfloat16")
 FLOW_TARGETS = ("latent", "delta")
+COARSE_CONDITIONS = ("next", "none")
 FLOW_METHODS = ("dis", "farneback")  # sampo.world.optical_flow
 
 
@@ -110,6 +111,18 @@ class WorldModelConfig:
     # inference; adding N(0, sigma^2) noise, sigma ~ U(0, coarse_noise) per transition, teaches
     # the finer scales not to lean on an exact coarse condition.
     coarse_noise: float = 0.0
+    # The paper's "scheduled generated latents" (Sec. III-B): with this probability per
+    # transition the coarser scales that condition L_Flow are the model's own stopped-gradient
+    # samples of them (sampo.world.coarse_condition); 0 = always the (noised) truth.
+    coarse_generated: float = 0.0
+    # Which coarser scales condition scale s (ours; "next": the paper's Algorithm 2, z_{t+1}^{<s};
+    # "none": zero slots, so every scale is generated from its own history, the planner state
+    # and the action alone, and the finest scale cannot copy a motion its coarser scales made up)
+    coarse_condition: str = "next"
+    # Ours (off by default): each coarser scale's renderer context also holds the last frame's
+    # finest scale z_t^S, space-to-depth onto its grid (each cell sees the finer cells inside
+    # it), so a coarse scale can tell where in its cells a small object stands
+    coarse_fine_context: bool = False
     # Motion-weighted L_Flow (ours; 0 = off, eq. 12 unchanged): cells that change between
     # z_t^s and z_{t+1}^s weigh more, in proportion to the change (sampo.world.motion_weight).
     flow_motion_weight: float = 0.0
@@ -187,6 +200,7 @@ class WorldModelConfig:
             ("inference_dtype", self.inference_dtype, DTYPES),
             ("flow_target", self.flow_target, FLOW_TARGETS),
             ("rectification_flow", self.rectification_flow, FLOW_METHODS),
+            ("coarse_condition", self.coarse_condition, COARSE_CONDITIONS),
         ):
             need(value in allowed, key, f"must be one of {'|'.join(allowed)}, got {value!r}")
         sides = list(self.scales)
@@ -227,6 +241,12 @@ class WorldModelConfig:
         need(self.roll_ode_steps >= 1, "roll_ode_steps", "must be >= 1")
         need(all(0 <= s < n for s in self.cf_scales), "cf_scales", f"indices must be in [0, {n})")
         need(self.coarse_noise >= 0, "coarse_noise", "must be >= 0")
+        need(0 <= self.coarse_generated <= 1, "coarse_generated", "must be in [0, 1]")
+        need(
+            not self.coarse_fine_context or all(sides[-1] % s == 0 for s in sides),
+            "coarse_fine_context",
+            "needs every scale to divide the finest",
+        )
         need(self.flow_motion_weight >= 0, "flow_motion_weight", "must be >= 0")
         need(0 <= self.action_fourier <= 12, "action_fourier", "must be in [0, 12]")
         need(self.noop_perturb >= 0, "noop_perturb", "must be >= 0")

@@ -110,7 +110,7 @@ def distill_loss(
         target = [y.float() for y in target.latents]
     # the student: all scales in one renderer call per Euler step, each conditioned on the
     # teacher's coarser scales
-    ctx = [student.render_context(target[:s], hist[s], s) for s in range(s_n)]
+    ctx = [student.render_context(target[:s], hist[s], s, hist[-1][:, -1]) for s in range(s_n)]
     h_flat = torch.stack(st, dim=1)  # (M, S, D)
     x = [initial_noise(mc, s, m, dev, noise) for s in range(s_n)]
     dt = 1.0 / cfg.steps

@@ -6,7 +6,8 @@ rescaling absorbed by the weights), so the terms do not grow with the latent siz
 
 - ``L_Flow`` (eq. 9-12): every transition t -> t+1 of the window and every scale in one batched
   renderer call, the coarser scales of the next frame taken from the encoded ground truth
-  (noised by ``coarse_noise``, the conditioning augmentation, when it is > 0);
+  (noised by ``coarse_noise``, or replaced by the model's own samples with probability
+  ``coarse_generated``: :mod:`sampo.world.coarse_condition`);
 - ``L_plan`` (eq. 8): ``sum_s alpha_s ||g_s(h_{t+1}^s) - sg(Pool_s(z_{t+1}^s))||^2``;
 - ``L_cf`` (eq. 16-17): a hinge between the factual and a counterfactual action under the same
   ``x_tau``, tau, context and planner state, on ``cf_scales``, masked by the action distance and
@@ -29,6 +30,7 @@ from collections.abc import Sequence
 import torch
 import torch.nn.functional as F
 
+from sampo.world.coarse_condition import flow_coarse_condition
 from sampo.world.motion_weight import motion_weights, weighted_mse
 from sampo.world.planner import PlannerCache
 
@@ -165,13 +167,14 @@ def world_model_loss(
         for s in range(s_n)
     ]
     v_star = [a - b_ for a, b_ in zip(target, x0)]
-    cond = x1
-    if cfg.coarse_noise > 0:  # conditioning augmentation of the coarse-scale condition
-        sigma = cfg.coarse_noise * _rand((m, 1, 1, 1), generator, dev)
-        cond = [x + sigma * _randn(x.shape, generator, dev) for x in x1[:-1]] + [x1[-1]]
-    ctx = [model.render_context(cond[:s], hwin[s], s) for s in range(s_n)]
-    h_flat = torch.stack(h_next, dim=2).flatten(0, 1)  # (M, S, D)
     a_flat = None if actions is None else actions.reshape(m, -1)
+    # z_{t+1}^{<s}: the truth, noised and/or the model's own samples (sampo.world.coarse_condition)
+    cond = flow_coarse_condition(
+        model, x1, hwin, [h.reshape(m, -1) for h in h_next], a_flat, generator
+    )
+    fine = hwin[-1][:, -1]  # z_t^S of every transition (coarse_fine_context)
+    ctx = [model.render_context(cond[:s], hwin[s], s, fine) for s in range(s_n)]
+    h_flat = torch.stack(h_next, dim=2).flatten(0, 1)  # (M, S, D)
     out = model.renderer(x_tau, tau, ctx, h_flat, a_flat, list(range(s_n)))
     err = [_mse(v, vs) for v, vs in zip(out.velocity, v_star)]  # (M,) per scale
     w = cfg.flow_w()

@@ -55,6 +55,7 @@ TRAINING_ONLY_ADDED: dict[str, object] = {
     "coarse_noise": 0.0,
     "flow_motion_weight": 0.0,
     "head_lr_scale": 1.0,
+    "coarse_generated": 0.0,
 }
 # Inference options added since: a file written before them samples as it always did (off).
 INFERENCE_ADDED: dict[str, object] = {
@@ -65,7 +66,12 @@ INFERENCE_ADDED: dict[str, object] = {
     "action_guidance_scales": [],
 }
 # Network options added since: a file written before them has the paper's network (off).
-NETWORK_ADDED: dict[str, object] = {"action_fourier": 0, "renderer_abs_pos": False}
+NETWORK_ADDED: dict[str, object] = {
+    "action_fourier": 0,
+    "renderer_abs_pos": False,
+    "coarse_condition": "next",
+    "coarse_fine_context": False,
+}
 
 
 def model_dir(path) -> Path:

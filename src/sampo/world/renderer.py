@@ -116,6 +116,18 @@ class FlowRenderer(nn.Module):
         self.mode = mode
         self.x_proj = nn.Linear(c, d)  # x_tau part of the input projection
         self.ctx_proj = nn.Linear(self.context_channels, d, bias=False)  # context part
+        # coarse_fine_context (ours): z_t^S space-to-depth onto each coarser scale's grid,
+        # projected per scale and added to its context (zero at initialisation)
+        self.fine_proj = (
+            nn.ModuleList(
+                nn.Linear(c * (cfg.scales[-1] // side) ** 2, d, bias=False)
+                for side in cfg.scales[:-1]
+            )
+            if cfg.coarse_fine_context else None
+        )  # fmt: skip
+        if self.fine_proj is not None:
+            for lin in self.fine_proj:
+                nn.init.zeros_(lin.weight)
         self.scale_emb = nn.Parameter(torch.randn(s_n, d) * 0.02)
         self.grid_pos = GridPosition(d, cfg.scales) if cfg.renderer_abs_pos else None  # ours
         self.time_emb = FlowTimeEmbedding(d)
@@ -173,8 +185,12 @@ class FlowRenderer(nn.Module):
             counts = torch.tensor(sizes, device=dev)
             seg = torch.repeat_interleave(torch.arange(n, device=dev), counts)
         sid = torch.tensor(scale_ids, device=dev)
-        ctx = torch.cat([c.flatten(2).transpose(1, 2) for c in context], dim=1)  # (B, N, Cctx)
-        ctx = self.ctx_proj(ctx) + per_token(self.scale_emb[sid].unsqueeze(0), seg)
+        if self.fine_proj is None:
+            ctx = torch.cat([c.flatten(2).transpose(1, 2) for c in context], dim=1)  # (B, N, Cctx)
+            ctx = self.ctx_proj(ctx)
+        else:
+            ctx = torch.cat([self._project_context(c, s) for c, s in zip(context, scale_ids)], 1)
+        ctx = ctx + per_token(self.scale_emb[sid].unsqueeze(0), seg)
         if self.grid_pos is not None:  # absolute cell position (ours, action_features.py)
             ctx = ctx + self.grid_pos(scale_ids, dev, ctx.dtype)
         cond = self.state_proj(states) + self.scale_emb[sid]  # (B, n, d)
@@ -199,6 +215,21 @@ class FlowRenderer(nn.Module):
         ]
         rotary = self._rotary(scale_ids, dev)
         return RenderPlan(scale_ids, sizes, seg, ctx, cond, states, act, rotary, shapes)
+
+    def _project_context(self, c: torch.Tensor, scale: int) -> torch.Tensor:
+        """One scale's context tokens with ``coarse_fine_context``: the shared projection of the
+        base channels plus that scale's projection of the finest-scale channels after them."""
+        k = self.context_channels
+        tok = self.ctx_proj(c[:, :k].flatten(2).transpose(1, 2))
+        if scale < len(self.fine_proj):  # a coarser scale: the finest cells follow the base ones
+            want = k + self.fine_proj[scale].in_features
+            if c.shape[1] != want:
+                raise ValueError(
+                    f"coarse_fine_context: scale {scale}'s context has {c.shape[1]} channels, "
+                    f"needs {want} (build it with WorldModel.render_context(..., fine=z_t^S))"
+                )
+            tok = tok + self.fine_proj[scale](c[:, k:].flatten(2).transpose(1, 2))
+        return tok
 
     # ------------------------------------------------------------------ velocity
     def velocity(self, x_tau: list[torch.Tensor], flow_time: torch.Tensor, plan: RenderPlan):

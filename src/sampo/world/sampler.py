@@ -165,14 +165,15 @@ class FastSampler:
         for s in range(len(cfg.scales)):
             x0 = initial_noise(cfg, s, b, dev, noise, generator)
             n = steps[s] if isinstance(steps, list) else steps
-            x1, d, c = self._solve(x0, s, out, history[s], states[s], action, n, solver)
+            fine = history[-1][:, -1]
+            x1, d, c = self._solve(x0, s, out, history[s], states[s], action, n, solver, fine)
             out.append(model.from_flow(x1, history[s]))
             drift.append(d)
             control.append(c)
         has = drift[0] is not None
         return NextFrame(out, drift if has else None, control if has else None)
 
-    def _solve(self, x0, scale, coarse, history, state, action, steps, solver):
+    def _solve(self, x0, scale, coarse, history, state, action, steps, solver, fine=None):
         """``ode.solve`` of :meth:`WorldModel.sample_scale` with the time table."""
         model = self.model
         steps = steps or model.cfg.ode_steps[scale]
@@ -181,7 +182,7 @@ class FastSampler:
             raise ValueError(f"ODE steps must be >= 1, got {steps}")
         if solver not in ("euler", "heun"):
             raise ValueError(f"unknown ODE solver {solver!r} (euler | heun)")
-        ctx = model.render_context(coarse, history, scale)
+        ctx = model.render_context(coarse, history, scale, fine)
         plan = self.renderer.prepare([ctx], state.unsqueeze(1), action, [scale])
         dt = 1.0 / steps
         t1 = torch.tensor([k * dt for k in range(steps)], dtype=torch.float32)

@@ -38,6 +38,7 @@ from sampo.engine.trainer import Trainer
 from sampo.tokenizer.frames import check_store_fits
 from sampo.tokenizer.pyramid import build_pyramid
 from sampo.world.config import WorldModelConfig
+from sampo.world.finetune import load_init
 from sampo.world.self_forcing import RolloutScheduleConfig, omega_weights, rollout_state
 from sampo.world.world_model import WorldModel
 
@@ -230,17 +231,22 @@ def train_world_model(
     cache: str | Path | None = None,
     eval_fn=None,
     sample_fn=None,
+    init: str | Path | None = None,
 ) -> TrainResult:
     """Train a world model on the store ``data`` with the frozen tokenizer at ``tokenizer``.
 
     ``cache``: a latent cache of this tokenizer and dataset (``sampo encode``); without one the
-    frames are encoded on the fly. Returns the engine's result; the model is saved in out/model.
+    frames are encoded on the fly. ``init``: a saved world model (or run directory) whose weights
+    the run starts from (fine-tuning, :mod:`sampo.world.finetune`); a resumed run continues from
+    its own checkpoint. Returns the engine's result; the model is saved in out/model.
     """
     from sampo.world.sampo.config import SampoTrainConfig
 
     if isinstance(cfg, SampoTrainConfig):  # model.family=sampo: the conference baseline
         from sampo.world.sampo.train import train_sampo
 
+        if init is not None:
+            raise ValueError("--init: fine-tuning is for SAMPO++ models, not model.family=sampo")
         return train_sampo(data, out, tokenizer, cfg, cache, eval_fn, sample_fn)
     cfg = cfg or WorldTrainConfig()
     store = EpisodeStore.open(data)
@@ -271,6 +277,8 @@ def train_world_model(
     )
     torch.manual_seed(cfg.train.seed)
     model = WorldModel(cfg.model)
+    if init is not None:  # fine-tuning (sampo.world.finetune)
+        init = load_init(model, init, tok.fingerprint())
     trainer = Trainer(
         WorldObjective(model, tok, list(cfg.model.scales), state_norm),
         dataset,
@@ -290,6 +298,7 @@ def train_world_model(
             },
             "state_norm": None if state_norm is None else state_norm.to_json(),
             "tokenizer": str(Path(tokenizer).resolve()),
+            "init": None if init is None else str(Path(init).resolve()),
         },
     )
     result = trainer.fit()

@@ -13,6 +13,7 @@ from dataclasses import dataclass, replace
 
 import torch
 import torch.nn as nn
+import torch.nn.functional as F
 
 from sampo.tokenizer.pyramid import p_up
 from sampo.world.config import WorldModelConfig
@@ -106,20 +107,35 @@ class WorldModel(nn.Module):
 
     # ------------------------------------------------------------------ renderer
     def render_context(
-        self, coarse_next: list[torch.Tensor], history: torch.Tensor, scale: int
+        self,
+        coarse_next: list[torch.Tensor],
+        history: torch.Tensor,
+        scale: int,
+        fine: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """Action-free context of scale s: ``P_up`` of the coarser scales ``z_{t+1}^{<s}``
         (``coarse_next[k] (B, C, h_k, w_k)``, k < s; zero slots for k >= s) and the history
-        ``history (B, K, C, H_s, W_s)`` of the same scale -> ``(B, context_channels, H_s, W_s)``."""
+        ``history (B, K, C, H_s, W_s)`` of the same scale -> ``(B, context_channels, H_s, W_s)``.
+        With ``coarse_condition = "none"`` (ours) every coarse slot is zero. With
+        ``coarse_fine_context`` (ours) a scale coarser than the finest also gets ``fine``, the last
+        frame's finest scale ``(B, C, H_S, W_S)``, space-to-depth onto its grid."""
         cfg, side = self.cfg, self.cfg.scales[scale]
         b, c = history.shape[0], cfg.latent_channels
         slots = []
         for k in range(cfg.num_scales - 1):
-            if k < scale:
+            if k < scale and cfg.coarse_condition == "next":
                 slots.append(p_up(coarse_next[k].float(), side))
             else:
                 slots.append(history.new_zeros(b, c, side, side))
-        return torch.cat([*slots, history.flatten(1, 2)], dim=1)
+        ctx = torch.cat([*slots, history.flatten(1, 2)], dim=1)
+        if cfg.coarse_fine_context and scale < cfg.num_scales - 1:
+            if fine is None:
+                raise ValueError(
+                    "coarse_fine_context: pass fine, the last frame's finest-scale latent"
+                )
+            f = F.pixel_unshuffle(fine.float(), cfg.scales[-1] // side)
+            ctx = torch.cat([ctx, f.to(ctx.dtype)], dim=1)
+        return ctx
 
     def history_frames(self, frames: list[torch.Tensor]) -> torch.Tensor:
         """The last ``renderer_history`` frames of one scale, oldest first, left-padded by
@@ -138,6 +154,7 @@ class WorldModel(nn.Module):
         history: torch.Tensor,  # (B, K, C, H_s, W_s) or (B, C, H_s, W_s)
         planner_state: torch.Tensor,  # (B, D): h_{t+1}^s
         action: torch.Tensor | None,  # (B, A) centred
+        fine: torch.Tensor | None = None,  # (B, C, H_S, W_S): z_t^S, for coarse_fine_context
     ) -> VelocityOutput:
         """``v_theta^s`` of equation (11) for one scale, with its drift velocity and control
         residual (ACVF only; None for the passive baselines). Call it twice with the same
@@ -147,7 +164,7 @@ class WorldModel(nn.Module):
         b = x_tau.shape[0]
         tau = torch.as_tensor(flow_time, dtype=torch.float32, device=x_tau.device)
         tau = tau.expand(b) if tau.dim() == 0 else tau
-        ctx = self.render_context(coarse_next, history, scale)
+        ctx = self.render_context(coarse_next, history, scale, fine)
         return self.renderer(
             [x_tau], tau.view(b, 1), [ctx], planner_state.unsqueeze(1), action, [scale]
         )
@@ -163,11 +180,13 @@ class WorldModel(nn.Module):
         steps: int | None = None,
         solver: str | None = None,
         guide: torch.Tensor | None = None,
+        fine: torch.Tensor | None = None,
     ) -> ODEResult:
         """Integrate equation (11) from noise to ``z_{t+1}^s`` (one scale of Algorithm 2).
         ``guide``: the warped previous latent w^s that optical-flow rectification steers the
-        velocity toward (``sampo.world.rectification``); None: the model's own field."""
-        ctx = self.render_context(coarse_next, history, scale)
+        velocity toward (``sampo.world.rectification``); None: the model's own field.
+        ``fine``: the last frame's finest scale (needed with ``coarse_fine_context``)."""
+        ctx = self.render_context(coarse_next, history, scale, fine)
         plan = self.renderer.prepare([ctx], planner_state.unsqueeze(1), action, [scale])
         null = self.guidance_plan(ctx, planner_state, action, scale)
         w = self.cfg.action_guidance
@@ -241,7 +260,9 @@ class WorldModel(nn.Module):
             x0 = initial_noise(cfg, s, b, dev, noise, generator)
             n = steps[s] if isinstance(steps, list) else steps
             g = None if guide is None else guide[s]
-            res = self.sample_scale(x0, s, out, history[s], states[s], action, n, solver, g)
+            res = self.sample_scale(
+                x0, s, out, history[s], states[s], action, n, solver, g, history[-1][:, -1]
+            )
             out.append(res.x1)
             drift.append(res.drift)
             control.append(res.control)
