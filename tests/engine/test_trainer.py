@@ -393,3 +393,17 @@ def test_sigint_writes_a_checkpoint_and_the_resumed_run_is_exact(tmp_path):
     ).fit()
     assert result.status == "completed"
     assert train_losses(run) == train_losses(tmp_path / "ref")
+
+
+def test_run_config_reads_back_and_a_broken_one_is_named(tmp_path):
+    """``rundir.read_config``: a run's config.yaml as written, ``{}`` before the first one, and a
+    one-line error naming the file for a config.yaml that is not a YAML mapping."""
+    from sampo.engine import rundir
+
+    assert rundir.read_config(tmp_path) == {}
+    rundir.write_config(tmp_path, {"train": {"steps": 3}, "init": "/a/model"}, resumed=False)
+    assert rundir.read_config(tmp_path) == {"train": {"steps": 3}, "init": "/a/model"}
+    for text in ("[1, 2]", "train: [unclosed"):
+        (tmp_path / "config.yaml").write_text(text)
+        with pytest.raises(ValueError, match=f"{tmp_path / 'config.yaml'}: "):
+            rundir.read_config(tmp_path)

@@ -9,14 +9,14 @@ from types import SimpleNamespace
 
 import torch
 
-from sampo.world import losses
-from sampo.world.losses import (
+from sampo.world.control_losses import (
     control_energy,
     counterfactual_hinge,
     counterfactual_valid,
+    noop_loss,
     noop_perturbation_rows,
-    world_model_loss,
 )
+from sampo.world.losses import world_model_loss
 from sampo.world.renderer import VelocityOutput
 from tests.world.testkit import actions, perturb, pyramid, tiny_model
 
@@ -52,11 +52,9 @@ def test_noop_loss_reads_only_the_near_null_steps_of_the_data():
     mask = torch.tensor([[False, True, False, True]])
     model = SimpleNamespace(cfg=SimpleNamespace(noop_perturb=0.0, noop_perturb_frac=0.5))
     h = torch.zeros(4, 1, 8)
-    noop = losses._noop_loss(model, out, mask, None, None, None, h, 4, None)
+    noop = noop_loss(model, out, mask, None, None, None, h, 4, None)
     assert noop.item() == (1 + 1 + 9 + 1) / 2  # rows 1 and 3, head plus block energy
-    none = losses._noop_loss(
-        model, out, torch.zeros(1, 4, dtype=bool), None, None, None, h, 4, None
-    )
+    none = noop_loss(model, out, torch.zeros(1, 4, dtype=bool), None, None, None, h, 4, None)
     assert none is None and torch.equal(control_energy(out), torch.tensor([1.0, 2, 5, 10]))
 
 
@@ -72,7 +70,7 @@ def test_synthetic_near_null_commands_are_small_non_zero_and_on_a_fraction_of_ro
     m = 40
     x = [torch.zeros(m, 1, 1, 1)]
     g = torch.Generator().manual_seed(0)
-    noop = losses._noop_loss(model, None, None, x, torch.zeros(m, 1), x, torch.zeros(m, 1, 8), m, g)
+    noop = noop_loss(model, None, None, x, torch.zeros(m, 1), x, torch.zeros(m, 1, 8), m, g)
     u = seen["action"]
     assert seen["rows"] == math.ceil(0.25 * m) and u.shape == (10, 2)
     assert (u.abs() <= 0.02).all() and (u != 0).all()  # near-null, never the exact no-op

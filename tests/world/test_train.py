@@ -4,10 +4,12 @@ tokenizer, from the latent cache or with on-the-fly encoding, with held-out chec
 from __future__ import annotations
 
 import json
+import shutil
 from dataclasses import replace
 
 import pytest
 import torch
+import yaml
 
 from sampo.cli import main
 from sampo.core.config import ConfigError
@@ -199,3 +201,41 @@ def test_init_starts_from_a_saved_models_weights_and_refuses_another_network(wor
     (base / "model" / "world_model.json").write_text(json.dumps(meta))
     with pytest.raises(ValueError, match="world_model.json: field 'tokenizer.fingerprint'"):
         load_init(WorldModel(model.cfg), base, fp)
+
+
+def test_a_resumed_fine_tuning_keeps_the_record_of_its_init(world):
+    """config.yaml records the model a run was fine-tuned from; continuing the run without
+    ``--init`` (its weights come from its own checkpoint) keeps that record, and a run started
+    from scratch records none."""
+    quiet = ["train.eval_every=0", "train.sample_every=0", "data.eval_clips=0"]
+    base = world / "record-base"
+    cfg = load_world_config(None, [*TINY, *quiet])
+    train_world_model(world / "data", base, world / "tok", cfg, cache=world / "latents")
+    assert yaml.safe_load((base / "config.yaml").read_text())["init"] is None
+    tuned = world / "record-tuned"
+    args = ["train", "--data", str(world / "data"), "--tokenizer", str(world / "tok"),
+            "--cache", str(world / "latents"), "--out", str(tuned), *TINY, *quiet]  # fmt: skip
+    assert main([*args, "--init", str(base)]) == 0
+    want = str((base / "model").resolve())  # the saved model inside the run
+    assert yaml.safe_load((tuned / "config.yaml").read_text())["init"] == want
+    assert main([*args, "train.steps=6"]) == 0  # resumed from its step 4, without --init
+    assert json.loads((tuned / "metrics.json").read_text())["step"] == 6
+    assert yaml.safe_load((tuned / "config.yaml").read_text())["init"] == want
+
+
+def test_init_from_a_shipped_model_checks_its_card(world, tmp_path, capsys):
+    """``--init`` of a shipped-model folder verifies its weights against the card's fingerprint
+    before anything trains, as ``sampo.pretrained`` does."""
+    from sampo.control.pretrained import shipped_dir
+
+    copy = tmp_path / "pusht"
+    shutil.copytree(shipped_dir("pusht"), copy)
+    card = json.loads((copy / "card.json").read_text())
+    card["fingerprint"]["world_model"] = "0" * 16
+    (copy / "card.json").write_text(json.dumps(card))
+    rc = main(["train", "--data", str(world / "data"), "--tokenizer", str(world / "tok"),
+               "--out", str(tmp_path / "run"), "--init", str(copy), *TINY])  # fmt: skip
+    assert rc != 0
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert f"{copy / 'card.json'}: field 'fingerprint.world_model' {'0' * 16}" in err
+    assert not (tmp_path / "run").exists()

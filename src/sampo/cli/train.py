@@ -71,9 +71,11 @@ def cmd_train(args: argparse.Namespace) -> int:
     cfg = load_world_config(args.preset, args.overrides)
     init = None
     if args.init:
-        from sampo.control.pretrained import resolve_checkpoint
+        from sampo.control.pretrained import CARD_FILE, load_shipped, resolve_checkpoint
 
         init = resolve_checkpoint(args.init)
+        if (init / CARD_FILE).is_file():  # a shipped model: its weights must match its card
+            load_shipped(init)
     result = train_world_model(
         args.data, args.out, args.tokenizer, cfg, cache=args.cache, init=init
     )

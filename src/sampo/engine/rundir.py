@@ -42,11 +42,26 @@ def find_resume(run_dir: Path, resume: str) -> Path | None:
 _PER_INVOCATION = ("resume", "progress", "num_threads")
 
 
+def read_config(run_dir: str | Path) -> dict[str, Any]:
+    """A run directory's ``config.yaml`` as written by :func:`write_config`; ``{}`` when the run
+    has none yet. ValueError naming the file when it is not a YAML mapping."""
+    path = Path(run_dir) / "config.yaml"
+    if not path.exists():
+        return {}
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as e:
+        raise ValueError(f"{path}: not valid YAML ({e.__class__.__name__})") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"{path}: expected a mapping of sections")
+    return data
+
+
 def write_config(run_dir: Path, data: dict[str, Any], resumed: bool) -> None:
     """``config.yaml``; on a resume, warn about the settings that changed since the last one."""
     path = Path(run_dir) / "config.yaml"
     if resumed and path.exists():
-        old = yaml.safe_load(path.read_text()) or {}
+        old = read_config(run_dir)
         changed = sorted(
             f"{section}.{key}"
             for section, values in data.items()

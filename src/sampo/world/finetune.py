@@ -14,6 +14,7 @@ import warnings
 from pathlib import Path
 
 from sampo.core.io import load_checked_state
+from sampo.engine.rundir import find_resume, read_config
 from sampo.world.persist import CONFIG_FILE, WEIGHTS_FILE, model_dir, read_model_meta
 
 # name prefixes of the tensors that network options add at zero initialisation
@@ -43,3 +44,14 @@ def load_init(model, init: str | Path, tokenizer_fingerprint: str) -> Path:
             stacklevel=2,
         )
     return directory
+
+
+def init_record(init: str | Path | None, out: str | Path) -> str | None:
+    """What a run's ``config.yaml`` records as ``init``: the resolved ``--init``, or, for a run
+    resumed without it (its weights come from its own checkpoint), what the run recorded before."""
+    if init is not None:
+        return str(Path(init).resolve())
+    if find_resume(Path(out), "auto") is None:
+        return None
+    recorded = read_config(out).get("init")
+    return recorded if isinstance(recorded, str) else None

@@ -9,13 +9,8 @@ rescaling absorbed by the weights), so the terms do not grow with the latent siz
   (noised by ``coarse_noise``, or replaced by the model's own samples with probability
   ``coarse_generated``: :mod:`sampo.world.coarse_condition`);
 - ``L_plan`` (eq. 8): ``sum_s alpha_s ||g_s(h_{t+1}^s) - sg(Pool_s(z_{t+1}^s))||^2``;
-- ``L_cf`` (eq. 16-17): a hinge between the factual and a counterfactual action under the same
-  ``x_tau``, tau, context and planner state, on ``cf_scales``, masked by the action distance and
-  the pooled latent motion;
-- ``L_noop`` (eq. 18): squared ACVF control residuals (head and blocks) on the set N of near-null
-  steps: the data's near-null (but non-zero) commands, plus synthetic near-null commands around
-  a_null at a random subset of transitions (``noop_perturb``), since the residual of an exactly zero
-  command vanishes by construction;
+- ``L_cf`` (eq. 16-17) and ``L_noop`` (eq. 18), ACVF's objectives:
+  :mod:`sampo.world.control_losses`;
 - ``L_roll`` (eq. 23): a truncated K-step rollout, generated with ``roll_ode_steps`` Euler steps
   with gradients, fed back as stopped-gradient history;
 - rollout-aware history (eq. 22): with ``p_roll > 0`` each history frame r >= 1 is replaced, with
@@ -24,28 +19,19 @@ rescaling absorbed by the weights), so the terms do not grow with the latent siz
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 
 import torch
 import torch.nn.functional as F
 
 from sampo.world.coarse_condition import flow_coarse_condition
+from sampo.world.control_losses import counterfactual_loss, noop_loss, per_sample_mse, uniform
 from sampo.world.motion_weight import motion_weights, weighted_mse
 from sampo.world.planner import PlannerCache
 
 
 def _randn(shape, generator, device) -> torch.Tensor:
     return torch.randn(shape, generator=generator).to(device)
-
-
-def _rand(shape, generator, device) -> torch.Tensor:
-    return torch.rand(shape, generator=generator).to(device)
-
-
-def _mse(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """Per-sample mean squared error over all but the first dimension: ``(M,)``."""
-    return (a.float() - b.float()).pow(2).flatten(1).mean(1)
 
 
 def history_windows(z: torch.Tensor, k: int) -> torch.Tensor:
@@ -58,7 +44,7 @@ def history_windows(z: torch.Tensor, k: int) -> torch.Tensor:
 def sample_flow_time(n: tuple[int, ...], mode: str, generator, device) -> torch.Tensor:
     if mode == "logit_normal":
         return torch.sigmoid(_randn(n, generator, device))
-    return _rand(n, generator, device)
+    return uniform(n, generator, device)
 
 
 @torch.no_grad()
@@ -86,7 +72,7 @@ def mix_history(latents, predictions, p_roll: float, generator=None):
     """Equation (22): ``z-_r = m_r z_r + (1 - m_r) sg(z^_r)``, ``m_r ~ Bernoulli(1 - p_roll)``,
     one draw per (clip, frame) shared by all scales; frame 0 always keeps the ground truth."""
     b, t = latents[0].shape[:2]
-    keep = _rand((b, t), generator, latents[0].device) >= p_roll
+    keep = uniform((b, t), generator, latents[0].device) >= p_roll
     keep[:, 0] = True
     m = keep.float().view(b, t, 1, 1, 1)
     return [m * z + (1 - m) * p.detach() for z, p in zip(latents, predictions)]
@@ -176,7 +162,7 @@ def world_model_loss(
     ctx = [model.render_context(cond[:s], hwin[s], s, fine) for s in range(s_n)]
     h_flat = torch.stack(h_next, dim=2).flatten(0, 1)  # (M, S, D)
     out = model.renderer(x_tau, tau, ctx, h_flat, a_flat, list(range(s_n)))
-    err = [_mse(v, vs) for v, vs in zip(out.velocity, v_star)]  # (M,) per scale
+    err = [per_sample_mse(v, vs) for v, vs in zip(out.velocity, v_star)]  # (M,) per scale
     w = cfg.flow_w()
     flow_err = err
     if cfg.flow_motion_weight > 0:  # ours: moving cells weigh more (sampo.world.motion_weight)
@@ -196,7 +182,7 @@ def world_model_loss(
         pred = model.planner.predict_pooled(h_next)
         alpha = cfg.plan_w()
         plan = sum(
-            alpha[s] * _mse(pred[s].flatten(0, 1), model.pool(x1[s], s).detach()).mean()
+            alpha[s] * per_sample_mse(pred[s].flatten(0, 1), model.pool(x1[s], s).detach()).mean()
             for s in range(s_n)
         )
         terms["plan"] = plan
@@ -206,7 +192,7 @@ def world_model_loss(
     if cfg.lambda_cf > 0 and actions is not None:
         neg = _negatives(actions, cfg.cf_negative, generator)
         if neg is not None:
-            cf, frac = _counterfactual(
+            cf, frac = counterfactual_loss(
                 model, err, x_tau, v_star, tau, ctx, h_flat, actions, neg, gt
             )
             terms["cf"], terms["cf_valid_frac"] = cf, frac
@@ -214,7 +200,7 @@ def world_model_loss(
 
     # ---- L_noop, eq. (18)
     if cfg.lambda_noop > 0 and out.control_residual is not None:
-        noop = _noop_loss(model, out, noop_mask, x_tau, tau, ctx, h_flat, m, generator)
+        noop = noop_loss(model, out, noop_mask, x_tau, tau, ctx, h_flat, m, generator)
         if noop is not None:
             terms["noop"] = noop
             total = total + cfg.lambda_noop * noop
@@ -229,89 +215,6 @@ def world_model_loss(
     total = total + _head_losses(model, x1, h_next, a_flat, rewards, success, state, m, terms)
     terms["total"] = total
     return total, {k: v.detach() for k, v in terms.items()}
-
-
-def control_energy(out, rows: torch.Tensor | None = None) -> torch.Tensor:
-    """Per-transition ``sum_s ||Delta v_ctrl^s||^2`` (head residuals plus the blocks' residual
-    energy, means over elements) of one renderer call: ``(M,)``, or ``(len(rows),)``."""
-    res = out.control_residual
-    e = sum(c.float().pow(2).flatten(1).mean(1) for c in res)
-    if out.block_control_energy is not None:
-        e = e + out.block_control_energy.float().sum(1)
-    return e if rows is None else e[rows]
-
-
-def noop_perturbation_rows(m: int, frac: float, generator, device) -> torch.Tensor:
-    """The transitions that get a synthetic near-null command: ``ceil(frac * m)`` distinct rows."""
-    n = min(m, math.ceil(frac * m)) if frac > 0 else 0
-    return torch.randperm(m, generator=generator)[:n].to(device)
-
-
-def _noop_loss(model, out, noop_mask, x_tau, tau, ctx, h_flat, m, generator):
-    """Equation (18) over N = the data's near-null steps (their own commands) and, with
-    ``noop_perturb > 0``, synthetic near-null commands u ~ U(-noop_perturb, noop_perturb)^A at a
-    random subset of transitions (one extra renderer pass at the same x_tau, tau, context and
-    planner state). None when N is empty."""
-    cfg, dev = model.cfg, h_flat.device
-    energies = []
-    if noop_mask is not None:
-        nm = noop_mask.reshape(m).to(dev).bool()
-        if nm.any():
-            energies.append(control_energy(out, nm))
-    rows = noop_perturbation_rows(m, cfg.noop_perturb_frac if cfg.noop_perturb > 0 else 0.0,
-                                  generator, dev)  # fmt: skip
-    if len(rows) > 0:
-        u = (2 * _rand((len(rows), cfg.action_dim), generator, dev) - 1) * cfg.noop_perturb
-        s_ids = list(range(cfg.num_scales))
-        syn = model.renderer(
-            [x[rows] for x in x_tau], tau[rows], [c[rows] for c in ctx], h_flat[rows], u, s_ids
-        )
-        energies.append(control_energy(syn))
-    if not energies:
-        return None
-    return torch.cat(energies).mean()
-
-
-def counterfactual_valid(
-    actions: torch.Tensor, neg: torch.Tensor, pooled: torch.Tensor, delta_a: float, delta_z: float
-) -> torch.Tensor:
-    """The validity mask of eq. (16), ``(B * (T-1),)``: the counterfactual action differs from the
-    factual one (``||a - a~||_2 > delta_a``) and the scale really moves
-    (``||Pool(z_{t+1}) - Pool(z_t)||_2 > delta_z``). ``pooled (B, T, D)``."""
-    da = (actions - neg).norm(dim=-1).reshape(-1) > delta_a
-    dz = (pooled[:, 1:] - pooled[:, :-1]).norm(dim=-1).reshape(-1) > delta_z
-    return da & dz
-
-
-def counterfactual_hinge(
-    err_factual: torch.Tensor, err_counterfactual: torch.Tensor, margin: float
-) -> torch.Tensor:
-    """Eq. (17) per transition: ``[rho + e(a) - e(a~)]_+``: zero once the mismatched action
-    explains the target worse than the factual one by at least the margin rho."""
-    return F.relu(margin + err_factual - err_counterfactual)
-
-
-def _counterfactual(model, err, x_tau, v_star, tau, ctx, h_flat, actions, neg, gt):
-    """Equations (16)-(17), averaged over the valid (transition, scale) pairs; also returns the
-    fraction of valid pairs."""
-    cfg = model.cfg
-    b, n, _ = actions.shape
-    scales = cfg.cf_scale_list()
-    neg_flat = neg.reshape(b * n, -1)
-    v_neg = model.renderer(
-        [x_tau[s] for s in scales], tau[:, scales], [ctx[s] for s in scales],
-        h_flat[:, scales], neg_flat, scales,
-    ).velocity  # fmt: skip
-    hinge_sum, valid_sum = 0.0, 0.0
-    for i, s in enumerate(scales):
-        pooled = model.pool(gt[s], s)  # (B, T, D)
-        valid = counterfactual_valid(actions, neg, pooled, cfg.cf_delta_a, cfg.cf_delta_z).float()
-        hinge = counterfactual_hinge(err[s], _mse(v_neg[i], v_star[s]), cfg.cf_margin)
-        hinge_sum = hinge_sum + (hinge * valid).sum()
-        valid_sum = valid_sum + valid.sum()
-    cf = hinge_sum / max(float(valid_sum), 1.0)
-    frac = torch.as_tensor(float(valid_sum) / (len(scales) * b * n))
-    return cf, frac
 
 
 def _rollout_loss(model, hist, gt, actions, states, cache: PlannerCache, k_max, omega, generator):
@@ -336,7 +239,7 @@ def _rollout_loss(model, hist, gt, actions, states, cache: PlannerCache, k_max, 
                                 solver="euler")  # fmt: skip
         for s in range(cfg.num_scales):
             target = gt[s][:, t0 + k].detach()
-            loss = loss + omega[k - 1][s] * _mse(nxt.latents[s], target).mean()
+            loss = loss + omega[k - 1][s] * per_sample_mse(nxt.latents[s], target).mean()
         if k < k_max:
             sg = [z.detach() for z in nxt.latents]
             st, cache = model.planner.step(cache, sg, a)

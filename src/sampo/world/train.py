@@ -38,7 +38,7 @@ from sampo.engine.trainer import Trainer
 from sampo.tokenizer.frames import check_store_fits
 from sampo.tokenizer.pyramid import build_pyramid
 from sampo.world.config import WorldModelConfig
-from sampo.world.finetune import load_init
+from sampo.world.finetune import init_record, load_init
 from sampo.world.self_forcing import RolloutScheduleConfig, omega_weights, rollout_state
 from sampo.world.world_model import WorldModel
 
@@ -298,7 +298,7 @@ def train_world_model(
             },
             "state_norm": None if state_norm is None else state_norm.to_json(),
             "tokenizer": str(Path(tokenizer).resolve()),
-            "init": None if init is None else str(Path(init).resolve()),
+            "init": init_record(init, out),
         },
     )
     result = trainer.fit()
