@@ -16,7 +16,7 @@ from sampo.core.config import ConfigError
 from sampo.data.store import EpisodeStore
 from sampo.tokenizer.cache import encode_dataset
 from sampo.world import WorldModel
-from sampo.world.finetune import load_init
+from sampo.world.finetune import init_record, load_init
 from sampo.world.persist import load_tokenizer
 from sampo.world.train import load_world_config, train_world_model
 from tests.helpers.tiny_world import TINY_MODEL, tiny_tokenizer, write_square_store
@@ -221,6 +221,12 @@ def test_a_resumed_fine_tuning_keeps_the_record_of_its_init(world):
     assert main([*args, "train.steps=6"]) == 0  # resumed from its step 4, without --init
     assert json.loads((tuned / "metrics.json").read_text())["step"] == 6
     assert yaml.safe_load((tuned / "config.yaml").read_text())["init"] == want
+    # a run cut off before its first checkpoint starts afresh: its old record does not carry over
+    shutil.rmtree(tuned / "checkpoints", ignore_errors=True)
+    shutil.rmtree(tuned / "final")
+    (tuned / "metrics.json").unlink()
+    assert init_record(None, tuned) is None and init_record(None, base) is None
+    assert init_record(base / "model", tuned) == want
 
 
 def test_init_from_a_shipped_model_checks_its_card(world, tmp_path, capsys):

@@ -72,8 +72,9 @@ def cmd_train(args: argparse.Namespace) -> int:
     init = None
     if args.init:
         from sampo.control.pretrained import CARD_FILE, load_shipped, resolve_checkpoint
+        from sampo.world.persist import model_dir
 
-        init = resolve_checkpoint(args.init)
+        init = model_dir(resolve_checkpoint(args.init))
         if (init / CARD_FILE).is_file():  # a shipped model: its weights must match its card
             load_shipped(init)
     result = train_world_model(

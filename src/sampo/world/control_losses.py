@@ -1,7 +1,8 @@
 """The objectives of the Action-Controlled Velocity Field (paper section III-D): the
 counterfactual action objective ``L_cf`` (eq. 16-17) and the no-op calibration ``L_noop``
-(eq. 18), with the per-transition control energy both read (the ``E_s`` diagnostic's squared
-form). :func:`sampo.world.losses.world_model_loss` adds them to equation (24).
+(eq. 18), with the per-transition control energy ``sum_s ||Delta v_ctrl^s||^2`` that L_noop
+penalises (the evaluation's per-scale ``E_s`` is measured separately, along the ODE path).
+:func:`sampo.world.losses.world_model_loss` adds them to equation (24).
 
 ``L_noop`` runs on the set N of near-null steps: the data's near-null (but non-zero) commands,
 plus synthetic near-null commands around a_null at a random subset of transitions
@@ -18,15 +19,7 @@ import math
 import torch
 import torch.nn.functional as F
 
-
-def uniform(shape, generator, device) -> torch.Tensor:
-    """U(0, 1) of ``shape`` from ``generator``, drawn on the CPU (so not device-dependent)."""
-    return torch.rand(shape, generator=generator).to(device)
-
-
-def per_sample_mse(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """Per-sample mean squared error over all but the first dimension: ``(M,)``."""
-    return (a.float() - b.float()).pow(2).flatten(1).mean(1)
+from sampo.world.loss_ops import per_sample_mse, uniform
 
 
 def control_energy(out, rows: torch.Tensor | None = None) -> torch.Tensor:

@@ -14,7 +14,8 @@ import warnings
 from pathlib import Path
 
 from sampo.core.io import load_checked_state
-from sampo.engine.rundir import find_resume, read_config
+from sampo.engine import checkpoint as ckpt
+from sampo.engine.rundir import read_config
 from sampo.world.persist import CONFIG_FILE, WEIGHTS_FILE, model_dir, read_model_meta
 
 # name prefixes of the tensors that network options add at zero initialisation
@@ -46,12 +47,16 @@ def load_init(model, init: str | Path, tokenizer_fingerprint: str) -> Path:
     return directory
 
 
-def init_record(init: str | Path | None, out: str | Path) -> str | None:
+def init_record(init: str | Path | None, out: str | Path, resume: str = "auto") -> str | None:
     """What a run's ``config.yaml`` records as ``init``: the resolved ``--init``, or, for a run
-    resumed without it (its weights come from its own checkpoint), what the run recorded before."""
+    that continues its own checkpoint without it (``resume=auto``; its weights come from that
+    checkpoint), what the run recorded before. None otherwise: a fresh run, ``resume=none``, or
+    a checkpoint path given as ``resume`` (whose origin is not traced)."""
     if init is not None:
         return str(Path(init).resolve())
-    if find_resume(Path(out), "auto") is None:
+    out = Path(out)
+    resumable = ckpt.list_checkpoints(out / "checkpoints") or (out / "final").is_dir()
+    if resume != "auto" or not resumable:
         return None
     recorded = read_config(out).get("init")
     return recorded if isinstance(recorded, str) else None

@@ -25,13 +25,10 @@ import torch
 import torch.nn.functional as F
 
 from sampo.world.coarse_condition import flow_coarse_condition
-from sampo.world.control_losses import counterfactual_loss, noop_loss, per_sample_mse, uniform
+from sampo.world.control_losses import counterfactual_loss, noop_loss
+from sampo.world.loss_ops import normal, per_sample_mse, uniform
 from sampo.world.motion_weight import motion_weights, weighted_mse
 from sampo.world.planner import PlannerCache
-
-
-def _randn(shape, generator, device) -> torch.Tensor:
-    return torch.randn(shape, generator=generator).to(device)
 
 
 def history_windows(z: torch.Tensor, k: int) -> torch.Tensor:
@@ -43,7 +40,7 @@ def history_windows(z: torch.Tensor, k: int) -> torch.Tensor:
 
 def sample_flow_time(n: tuple[int, ...], mode: str, generator, device) -> torch.Tensor:
     if mode == "logit_normal":
-        return torch.sigmoid(_randn(n, generator, device))
+        return torch.sigmoid(normal(n, generator, device))
     return uniform(n, generator, device)
 
 
@@ -146,7 +143,7 @@ def world_model_loss(
     x1 = [z[:, 1:].flatten(0, 1) for z in gt]  # (M, C, H_s, W_s)
     hwin = [history_windows(z, cfg.renderer_history)[:, : t - 1].flatten(0, 1) for z in hist]
     target = [model.flow_target(x, hw) for x, hw in zip(x1, hwin)]  # x1, or x1 - z_t (delta)
-    x0 = [_randn(x.shape, generator, dev) for x in x1]
+    x0 = [normal(x.shape, generator, dev) for x in x1]
     tau = sample_flow_time((m, s_n), cfg.tau_sampling, generator, dev)
     x_tau = [
         (1 - tau[:, s].view(-1, 1, 1, 1)) * x0[s] + tau[:, s].view(-1, 1, 1, 1) * target[s]

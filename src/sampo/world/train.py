@@ -237,7 +237,8 @@ def train_world_model(
 
     ``cache``: a latent cache of this tokenizer and dataset (``sampo encode``); without one the
     frames are encoded on the fly. ``init``: a saved world model (or run directory) whose weights
-    the run starts from (fine-tuning, :mod:`sampo.world.finetune`); a resumed run continues from
+    the run starts from (fine-tuning, :mod:`sampo.world.finetune`; its tokenizer and tensors are
+    checked, a shipped model's card only by ``sampo train --init``); a resumed run continues from
     its own checkpoint. Returns the engine's result; the model is saved in out/model.
     """
     from sampo.world.sampo.config import SampoTrainConfig
@@ -298,7 +299,7 @@ def train_world_model(
             },
             "state_norm": None if state_norm is None else state_norm.to_json(),
             "tokenizer": str(Path(tokenizer).resolve()),
-            "init": init_record(init, out),
+            "init": init_record(init, out, cfg.train.resume),
         },
     )
     result = trainer.fit()

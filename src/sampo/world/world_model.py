@@ -3,8 +3,9 @@ the rollout of Algorithm 2, and persistence.
 
 Inputs are latent pyramids ``[z^1 .. z^S]``, coarsest first, each ``(B, T, C, H_s, W_s)``, and
 centred actions ``ā (B, T-1, A)`` where ``ā_t`` moves frame t to frame t+1 (``ā = 0`` is the
-no-op a_∅). The objectives live in :mod:`sampo.world.losses`, the rollout in
-:mod:`sampo.world.rollout`, save / load in :mod:`sampo.world.persist`.
+no-op a_∅). The objectives live in :mod:`sampo.world.losses` (ACVF's L_cf and L_noop in
+:mod:`sampo.world.control_losses`), the rollout in :mod:`sampo.world.rollout`, save / load in
+:mod:`sampo.world.persist`.
 """
 
 from __future__ import annotations
