@@ -51,15 +51,23 @@ def _preset_path(preset: str) -> Path:
     return shipped
 
 
-def read_preset(preset: str, section: str | None = None) -> dict[str, Any]:
-    """The raw mapping of a preset (a shipped name or a path to a YAML file)."""
-    path = _preset_path(preset)
+def read_yaml_mapping(path: str | Path, what: str) -> dict[str, Any]:
+    """The mapping a YAML file holds (``{}`` for an empty file); ConfigError naming the file when
+    it is not valid YAML or not a mapping (``what`` names the kind of file in that message)."""
+    path = Path(path)
     try:
         data = yaml.safe_load(path.read_text()) or {}
     except yaml.YAMLError as exc:
         raise ConfigError(f"{path}: not valid YAML: {exc}") from exc
     if not isinstance(data, dict):
-        raise ConfigError(f"{path}: a preset must be a mapping of keys to values")
+        raise ConfigError(f"{path}: a {what} must be a mapping of keys to values")
+    return data
+
+
+def read_preset(preset: str, section: str | None = None) -> dict[str, Any]:
+    """The raw mapping of a preset (a shipped name or a path to a YAML file)."""
+    path = _preset_path(preset)
+    data = read_yaml_mapping(path, "preset")
     if section is not None:
         if section not in data:
             raise ConfigError(f"{path}: preset has no section {section!r} (has: {sorted(data)})")

@@ -12,6 +12,7 @@ from typing import Any
 
 import yaml
 
+from sampo.core.config import read_yaml_mapping
 from sampo.core.io import atomic_write_text, read_json
 from sampo.engine import checkpoint as ckpt
 
@@ -44,17 +45,9 @@ _PER_INVOCATION = ("resume", "progress", "num_threads")
 
 def read_config(run_dir: str | Path) -> dict[str, Any]:
     """A run directory's ``config.yaml`` as written by :func:`write_config`; ``{}`` when the run
-    has none yet. ValueError naming the file when it is not a YAML mapping."""
+    has none yet. ConfigError (a ValueError) naming the file when it is not a YAML mapping."""
     path = Path(run_dir) / "config.yaml"
-    if not path.exists():
-        return {}
-    try:
-        data = yaml.safe_load(path.read_text()) or {}
-    except yaml.YAMLError as e:
-        raise ValueError(f"{path}: not valid YAML ({e.__class__.__name__})") from None
-    if not isinstance(data, dict):
-        raise ValueError(f"{path}: expected a mapping of sections")
-    return data
+    return read_yaml_mapping(path, "run config") if path.exists() else {}
 
 
 def write_config(run_dir: Path, data: dict[str, Any], resumed: bool) -> None:
