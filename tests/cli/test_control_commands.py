@@ -115,3 +115,31 @@ def test_bad_inputs_give_one_line_errors(pusht, tmp_path, capsys):
     msg = err("simulate", str(headless), "--data", str(store), "--out", out,
               "--imagined-score", "reward")  # fmt: skip
     assert "reward head" in msg and "model.reward_head=true" in msg
+
+
+def test_simulate_and_plan_default_to_the_shipped_model(tmp_path):
+    """Without CHECKPOINT (or with ``pretrained:pusht``) both commands run the shipped model,
+    whose own metadata replaces the episode store: its frame size, action bounds and the
+    proprioception head's state statistics."""
+    from sampo.control.pretrained import read_dataset_info, shipped_dir
+    from sampo.evaluation.pusht_world import open_pusht_world
+
+    world = open_pusht_world("pretrained:pusht")
+    meta, mean, std = read_dataset_info(shipped_dir("pusht"))
+    assert world.store is None and world.meta.to_json() == meta.to_json()
+    np.testing.assert_array_equal(world.state_mean, mean)
+    np.testing.assert_array_equal(world.state_std, std)
+    assert world.data == shipped_dir("pusht") / "dataset.json"
+    sim = tmp_path / "sim"
+    assert main(["simulate", "--out", str(sim), "--episodes", "1", "--steps", "2", "--chunk",
+                 "2", "--policies", "hold", "random", "--batch", "1", "--videos", "0",
+                 "--quiet"]) == 0  # fmt: skip
+    r = json.loads((sim / "ranking.json").read_text())
+    assert Path(r["checkpoint"]) == shipped_dir("pusht") and r["heads"]["proprio"]
+    for p in r["policies"].values():
+        assert 0.0 <= p["imagined"]["final_coverage"] <= 1.0
+    plan = tmp_path / "plan"
+    assert main(["plan", "--out", str(plan), "--episodes", "1", "--steps", "2", "--samples",
+                 "4", "--horizon", "2", "--iterations", "1", "--replan", "2",
+                 "--methods", "world_model", "random", "--quiet"]) == 0  # fmt: skip
+    assert np.isfinite(json.loads((plan / "mpc.json").read_text())["world_model"]["return"])

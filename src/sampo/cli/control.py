@@ -1,17 +1,19 @@
 """``sampo simulate`` and ``sampo plan``: the world model as a simulator on PushT (issue 12).
 
-- ``sampo simulate CHECKPOINT --out OUT``: camera-only policies in the real gym-pusht and inside
+- ``sampo simulate [CHECKPOINT] --out OUT``: camera-only policies in the real gym-pusht and inside
   the model from the same initial states; ranking agreement (Table VI analogue);
   :func:`sampo.evaluation.policy_ranking.simulate`.
-- ``sampo plan CHECKPOINT --out OUT``: MPC with the world model in the real simulator against an
+- ``sampo plan [CHECKPOINT] --out OUT``: MPC with the world model in the real simulator against an
   oracle planner and random commands (VP² analogue); :func:`sampo.evaluation.mpc_eval.plan`.
+
+Without CHECKPOINT both run the shipped model (``pretrained:pusht``), which needs no ``--data``.
 """
 
 from __future__ import annotations
 
 import argparse
 
-from sampo.cli.common import add_inference, inference_overrides
+from sampo.cli.common import add_checkpoint, add_inference, inference_overrides
 
 
 def _steps_list(text: str) -> list[int]:
@@ -29,12 +31,13 @@ def _steps_list(text: str) -> list[int]:
 
 
 def _common(p: argparse.ArgumentParser) -> None:
-    p.add_argument("checkpoint", metavar="CHECKPOINT", help="saved world model or run directory")
+    add_checkpoint(p)
     p.add_argument("--out", metavar="DIR", required=True, help="directory to write")
     p.add_argument(
         "--data",
         metavar="DIR",
-        help="the model's PushT episode store (default: the run's data.dir)",
+        help="the model's PushT episode store (default: the run's data.dir, or a shipped "
+        "model's own metadata)",
     )
     p.add_argument("--episodes", type=int, default=10, help="episodes per policy (default 10)")
     p.add_argument("--steps", type=int, default=100, help="actions per episode at most (100)")
@@ -141,7 +144,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
                         ode_steps=args.ode_steps, batch=args.batch, videos=args.videos,
                         agent_source=args.agent_source,
                         imagined_score=args.imagined_score,
-                        inference=inference_overrides(args, checkpoint_optional=False))  # fmt: skip
+                        inference=inference_overrides(args))  # fmt: skip
     if args.policies:
         cfg.policies = list(args.policies)
     r = simulate(args.checkpoint, args.data, args.out, cfg, progress=not args.quiet)
@@ -165,7 +168,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
     samples, horizon, replan = args.samples, args.horizon, args.replan
     if args.vp2:
         samples, horizon, replan = 200, 10, 1
-    inference = inference_overrides(args, checkpoint_optional=False)
+    inference = inference_overrides(args)
     cfg = PlanEvalConfig(planner=args.planner, episodes=args.episodes, steps=args.steps,
                          samples=samples, horizon=horizon, iterations=args.iterations,
                          replan_every=replan, execute=args.execute, objective=args.objective,

@@ -136,7 +136,7 @@ def make_controller(world: PushTWorld, method: str, cfg: PlanEvalConfig):
         return OracleMPC(OracleConfig(planner=pl))
     if method == "random":
         return CommandsAsTargets(RandomCommands(world.low, world.high), world.low, world.high)
-    norm = ActionNormalizer.from_meta(world.store.meta)
+    norm = ActionNormalizer.from_meta(world.meta)
     kw = {"steps": planning_steps(cfg.plan_ode_steps, world.model), "seed": cfg.seed}
     if cfg.objective == "shaped":
         scorer = WorldModelScorer(world.model, world.tokenizer, norm, objective="frames",
@@ -207,7 +207,7 @@ def summarize(records: list[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
-def plan(checkpoint: str | Path, data: str | Path | None, out: str | Path,
+def plan(checkpoint: str | Path | None, data: str | Path | None, out: str | Path,
          cfg: PlanEvalConfig | None = None, progress: bool = True) -> dict[str, Any]:  # fmt: skip
     """Run the comparison (module doc); writes ``OUT/mpc.json`` and ``OUT/mpc.md``."""
     cfg = cfg or PlanEvalConfig()

@@ -156,7 +156,8 @@ def _imagine(world: PushTWorld, name, cfg: RankingConfig, idx, contexts, agents,
     head = uses_head(world, cfg)
     obs_type = "pixels_agent_pos" if head else "pixels"
     vec = WorldModelVectorEnv(
-        world.model, world.tokenizer, world.store, n, context=cfg.context,
+        world.model, world.tokenizer, world.dataset, n, context=cfg.context,
+        state_mean=world.state_mean, state_std=world.state_std,
         max_episode_steps=cfg.steps + 1, terminate_on_success=False, obs_type=obs_type,
         ode_steps=list(cfg.ode_steps), split=None,
     )  # fmt: skip
@@ -239,13 +240,13 @@ def run_policy(world: PushTWorld, name: str, cfg: RankingConfig, parts: Path,
         "seconds": {"real": round(t1 - t0, 2), "imagined": round(time.time() - t1, 2)},
     }
     rec["videos"] = write_videos(parts.parent / "videos", name, real, imag, cfg.videos,
-                                 float(world.store.meta.fps or 10.0))  # fmt: skip
+                                 float(world.meta.fps or 10.0))  # fmt: skip
     atomic_write_json(part, rec)
     return rec
 
 
 def simulate(
-    checkpoint: str | Path,
+    checkpoint: str | Path | None,
     data: str | Path | None,
     out: str | Path,
     cfg: RankingConfig | None = None,

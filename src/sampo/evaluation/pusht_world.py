@@ -1,13 +1,16 @@
 """A trained PushT world model next to the real simulator: what ``sampo simulate`` and
 ``sampo plan`` open, with their checks.
 
-- the checkpoint: a saved model directory (``world_model.json``) or a ``sampo train`` run
-  directory holding ``model/`` (:func:`sampo.control.load_world`);
-- the episode store it was trained on: ``--data``, or else the ``data.dir`` recorded in the run's
-  ``config.yaml`` (the run directory, or the parent of a ``model/`` directory);
-- the store must come from ``gym-pusht`` (``meta.source``) with 2-D relative commands and square
-  frames, because the same initial states are replayed in the real simulator at the store's frame
-  size, and the model must be action-conditioned with the store's action size.
+- the checkpoint: a saved model directory (``world_model.json``), a ``sampo train`` run
+  directory holding ``model/`` (:func:`sampo.control.load_world`), ``pretrained:NAME``, or by
+  default the shipped model (:func:`sampo.control.pretrained.resolve_checkpoint`);
+- the dataset it was trained on: the episode store ``--data``, or else the ``data.dir`` recorded
+  in the run's ``config.yaml`` (the run directory, or the parent of a ``model/`` directory), or
+  else a shipped model's own metadata (``dataset.json``: frame size, action bounds and the
+  state statistics of its proprioception head); no episode is read from it;
+- the dataset must come from ``gym-pusht`` (``meta.source``) with 2-D relative commands and
+  square frames, because the same initial states are replayed in the real simulator at its frame
+  size, and the model must be action-conditioned with its action size.
 
 Every failure is one line naming the file or field.
 """
@@ -21,29 +24,47 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from sampo.control.pretrained import DATASET_FILE, read_dataset_info, resolve_checkpoint
 from sampo.control.world_spec import load_world
+from sampo.data.meta import DatasetMeta
 from sampo.data.store import EpisodeStore
 
 
 @dataclass
 class PushTWorld:
+    """``data``: the store's folder, or the shipped model's ``dataset.json`` (``store`` None);
+    ``state_mean`` / ``state_std``: the proprioception head's state statistics where the
+    shipped metadata gives them (else the environments take them from the store)."""
+
     model: object
     tokenizer: object
-    store: EpisodeStore
+    store: EpisodeStore | None
     checkpoint: Path
     data: Path
+    meta: DatasetMeta | None = None
+    state_mean: np.ndarray | None = None
+    state_std: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.meta is None:
+            self.meta = self.store.meta
+
+    @property
+    def dataset(self):
+        """What the world-model environments take: the store, or just its metadata."""
+        return self.store if self.store is not None else self.meta
 
     @property
     def image_size(self) -> int:
-        return int(self.store.meta.image_shape[0])
+        return int(self.meta.image_shape[0])
 
     @property
     def low(self) -> np.ndarray:
-        return np.asarray(self.store.meta.action_low, np.float32)
+        return np.asarray(self.meta.action_low, np.float32)
 
     @property
     def high(self) -> np.ndarray:
-        return np.asarray(self.store.meta.action_high, np.float32)
+        return np.asarray(self.meta.action_high, np.float32)
 
     @property
     def heads(self) -> dict[str, bool]:
@@ -65,10 +86,13 @@ class PushTWorld:
 
 
 def resolve_data(checkpoint: str | Path, data: str | Path | None) -> Path:
-    """``data``, or the store named by the run's ``config.yaml`` (``data.dir``)."""
+    """``data``, or the store named by the run's ``config.yaml`` (``data.dir``), or a shipped
+    model's ``dataset.json``."""
     if data is not None:
         return Path(data)
     ckpt = Path(checkpoint)
+    if (ckpt / DATASET_FILE).is_file():
+        return ckpt / DATASET_FILE
     for cfg in (ckpt / "config.yaml", ckpt.parent / "config.yaml"):
         if cfg.is_file():
             try:
@@ -83,24 +107,29 @@ def resolve_data(checkpoint: str | Path, data: str | Path | None) -> Path:
     )
 
 
-def open_pusht_world(checkpoint: str | Path, data: str | Path | None = None,
+def open_pusht_world(checkpoint: str | Path | None = None, data: str | Path | None = None,
                      device: str = "cpu", inference: Sequence[str] = ()) -> PushTWorld:  # fmt: skip
     """Load and check (module doc); ``inference``: ``model.KEY=VALUE`` options of the model."""
-    ckpt = Path(checkpoint)
-    if not ckpt.exists():
-        raise FileNotFoundError(f"{ckpt}: world-model checkpoint not found")
+    ckpt = resolve_checkpoint(checkpoint)
     root = resolve_data(ckpt, data)
-    store = EpisodeStore.open(root)
-    meta = store.meta
+    store, mean, std = None, None, None
+    if root.name == DATASET_FILE and root.is_file():
+        meta, mean, std = read_dataset_info(root.parent)
+        where = root
+        if not len(mean):
+            mean = std = None
+    else:
+        store = EpisodeStore.open(root)
+        meta, where = store.meta, root / "meta.json"
     if "pusht" not in (meta.source or "").lower():
         raise ValueError(
-            f"{root / 'meta.json'}: source {meta.source!r} is not gym-pusht; these commands "
+            f"{where}: source {meta.source!r} is not gym-pusht; these commands "
             "replay the store's task in the real gym-pusht simulator"
         )
     h, w = (int(x) for x in meta.image_shape[:2])
     if meta.action_dim != 2 or h != w:
         raise ValueError(
-            f"{root / 'meta.json'}: need 2-D actions and square frames (action_dim "
+            f"{where}: need 2-D actions and square frames (action_dim "
             f"{meta.action_dim}, image_shape {list(meta.image_shape)})"
         )
     model, tokenizer = load_world(ckpt, device, inference)
@@ -111,4 +140,4 @@ def open_pusht_world(checkpoint: str | Path, data: str | Path | None = None,
             f"{ckpt}: model.action_dim={model.cfg.action_dim}, the store's actions have "
             f"{meta.action_dim}"
         )
-    return PushTWorld(model, tokenizer, store, ckpt, root)
+    return PushTWorld(model, tokenizer, store, ckpt, root, meta, mean, std)
