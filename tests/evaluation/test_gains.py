@@ -94,3 +94,43 @@ def test_other_data_is_not_pusht():
     assert not is_pusht(meta)
     meta.source = "gym-pusht 0.1.5"
     assert is_pusht(meta)
+
+
+def test_the_no_op_gains_roll_the_same_windows_out_under_a_null(tmp_path, monkeypatch):
+    """``*_noop_gain_k``: each batch of gain windows is rolled out twice with the same sampling
+    seed, under its true actions and under a_∅ (zero centred actions), and the no-op keys hold
+    the gains of the second rollout (here frames standing still: 0) beside the first (frames
+    that move as far as the truth: 1)."""
+    import sampo.evaluation.gains as gains
+
+    calls, shapes = [], []
+    real = gains.predict_chunk
+
+    def spy(model, context, context_actions, chunk, seed, **kw):
+        calls.append((chunk.clone(), seed))
+        return real(model, context, context_actions, chunk, seed, **kw)
+
+    def fake_gains(t, p, min_d, counts):  # the untrained tokenizer decodes no object: stand-ins
+        shapes.append(p.shape)
+        true, pred = _frames(1.0 if len(shapes) == 1 else 0.0)
+        return frame_gains(true, pred, min_d, counts)
+
+    monkeypatch.setattr(gains, "predict_chunk", spy)
+    monkeypatch.setattr(gains, "frame_gains", fake_gains)
+    data = write_pusht_like_store(tmp_path / "pusht")
+    rc, err = _eval(
+        str(_awake_checkpoint(tmp_path / "ckpt")), "--data", str(data), "--protocol",
+        "pusht-fast", "--out", str(tmp_path / "r"), "--no-figures", "--quiet", "num_videos=2",
+        "horizon=2", "samples=1", "cf_clips=6", "drift_horizon=2", "gain_chunk=4",
+    )  # fmt: skip
+    assert rc == 0, err
+    assert len(calls) >= 2 and len(calls) % 2 == 0
+    for (acts, seed), (null, seed0) in zip(calls[::2], calls[1::2]):
+        assert seed == seed0 and bool(acts.abs().sum() > 0)
+        assert torch.equal(null, torch.zeros_like(acts))
+    assert len(shapes) == 2 and shapes[0] == shapes[1] == (6, 3, 64, 64, 3)
+    m = json.loads((tmp_path / "r" / "metrics.json").read_text())
+    for obj in ("agent", "block"):
+        for k in ("1", "8"):
+            assert m[f"{obj}_gain_{k}"] == pytest.approx(1.0, abs=0.05)
+            assert m[f"{obj}_noop_gain_{k}"] == pytest.approx(0.0, abs=0.05)

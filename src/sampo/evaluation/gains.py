@@ -13,6 +13,14 @@ the finder on decoded frames cancels. Per object and horizon k the gain is
 than ``gain_min_displacement`` world units (the frame is 512 units wide). A window whose
 predicted object is not found (faded away, or off the frame) is left out of the gain and counted
 in ``*_lost_k``, the share of such windows among those with real motion.
+
+The same windows are rolled out a second time with every action replaced by a_∅ (the same
+sampling noise), and the gains of that rollout against the same real motion are
+``*_noop_gain_k``: how much of the gain does not come from the action (the context's momentum,
+or a habit of the data such as the block going toward the goal, where the data's pusher takes
+it). The real agent does not move under a_∅, and the block only while it slides, so for a model
+that moves things because the action does, ``*_noop_gain_k`` is near 0 and the gain minus it is
+the action's share.
 """
 
 from __future__ import annotations
@@ -40,9 +48,14 @@ class PushTGains:
     agent_lost_8: float | None = None
     block_lost_1: float | None = None
     block_lost_8: float | None = None
+    agent_noop_gain_1: float | None = None  # the same windows rolled out under a_∅ (module doc)
+    agent_noop_gain_8: float | None = None
+    block_noop_gain_1: float | None = None
+    block_noop_gain_8: float | None = None
 
 
 KEYS = tuple(f.name for f in fields(PushTGains))
+NOOP_KEYS = tuple(k for k in KEYS if "_noop_" in k)
 
 
 def is_pusht(meta: DatasetMeta) -> bool:
@@ -91,20 +104,25 @@ def pusht_gains(ctx: EvalContext, seed: int) -> PushTGains:
         for key in KEYS:
             ctx.note(key, why)
         return PushTGains()
-    true, pred = [], []
+    true, pred, pred_noop = [], [], []
     for j, b in ctx.batches(data.anchors(points, p.context, k)):
-        z = predict_chunk(
-            model, b.context, b.context_actions, b.actions, stage_seed(seed, 7, j), dtype=o.dtype
-        )[-1]  # finest scale z^S = f^0: (B, K, C, h, w)
         start = b.context[-1][:, -1]  # the real z_t
-        f0 = torch.stack([start, z[:, 0], z[:, k - 1]], 1)  # (B, 3, C, h, w)
-        with torch.no_grad():
-            pred.append(to_uint8(ctx.tokenizer.decode(f0)))
+        for actions, frames in ((b.actions, pred), (torch.zeros_like(b.actions), pred_noop)):
+            z = predict_chunk(
+                model, b.context, b.context_actions, actions, stage_seed(seed, 7, j), dtype=o.dtype
+            )[-1]  # finest scale z^S = f^0: (B, K, C, h, w); a zero action is a_∅
+            f0 = torch.stack([start, z[:, 0], z[:, k - 1]], 1)  # (B, 3, C, h, w)
+            with torch.no_grad():
+                frames.append(to_uint8(ctx.tokenizer.decode(f0)))
     for ep, t in points:
         frames = data.frames(ep)
         true.append(np.stack([frames[t], frames[t + 1], frames[t + k]]))
     ctx.counts["gain_windows"] = len(points)
-    out = frame_gains(np.stack(true), np.concatenate(pred), p.gain_min_displacement, ctx.counts)
+    true = np.stack(true)
+    out = frame_gains(true, np.concatenate(pred), p.gain_min_displacement, ctx.counts)
+    noop = frame_gains(true, np.concatenate(pred_noop), p.gain_min_displacement, {})
+    for key in NOOP_KEYS:
+        setattr(out, key, getattr(noop, key.replace("_noop", "")))
     for obj in ("agent", "block"):
         for k in ("1", "8"):
             n = ctx.counts[f"{obj}_moving_{k}"]
@@ -116,9 +134,10 @@ def pusht_gains(ctx: EvalContext, seed: int) -> PushTGains:
                 )
                 ctx.note(f"{obj}_gain_{k}", why)
                 ctx.note(f"{obj}_lost_{k}", why)
-            elif getattr(out, f"{obj}_gain_{k}") is None:
-                ctx.note(
-                    f"{obj}_gain_{k}",
-                    f"the predicted {obj} was not found in any of the {n} windows where it moved",
-                )
+            for key in (f"{obj}_gain_{k}", f"{obj}_noop_gain_{k}"):
+                if n and getattr(out, key) is None:
+                    ctx.note(key, f"the predicted {obj} was not found in any of the {n} windows "
+                             "where it moved")  # fmt: skip
+            if n == 0:
+                ctx.note(f"{obj}_noop_gain_{k}", why)
     return out

@@ -4,10 +4,11 @@
 drift_100`` (the mean over seeds; ``null`` for a metric that could not be computed, with the
 reason under ``notes``), the extras ``action_energy`` and, on PushT, ``agent_gain_1 agent_gain_8
 block_gain_1 block_gain_8`` with the shares of moving windows whose predicted object was lost
-(``agent_lost_1`` ...), the per-scale lists ``aa_cos_per_scale``, ``action_gain_per_scale``,
-``action_energy_per_scale``, ``noop_res_per_scale``, ``drift_curve``, the standard deviations
-over seeds under ``std``, every seed's values under ``per_seed``, the counts of what was
-evaluated, ``noop_exact_zero_share``, the protocol, the checkpoint and the definitions used.
+(``agent_lost_1`` ...) and the same gains under a_∅ (``agent_noop_gain_1`` ...), the per-scale
+lists ``aa_cos_per_scale``, ``action_gain_per_scale``, ``action_energy_per_scale``,
+``noop_res_per_scale``, ``drift_curve``, the standard deviations over seeds under ``std``, every
+seed's values under ``per_seed``, the counts of what was evaluated, ``noop_exact_zero_share``,
+the protocol, the checkpoint and the definitions used.
 The action gain and the PushT gains are ours (the paper has no such metric). ``drift_curve.json``
 holds the curve of every seed. All writes atomic.
 """
@@ -43,6 +44,10 @@ PUSHT_KEYS = (
     "agent_lost_8",
     "block_lost_1",
     "block_lost_8",
+    "agent_noop_gain_1",
+    "agent_noop_gain_8",
+    "block_noop_gain_1",
+    "block_noop_gain_8",
 )
 EXTRA_SCALARS = ("action_energy", *PUSHT_KEYS)
 LIST_KEYS = (
@@ -73,6 +78,10 @@ DESCRIPTIONS: dict[str, tuple[str, str, str, str]] = {
     "agent_lost_8": ("Agent lost (chunk)", "", "↓", "same after gain_chunk steps"),
     "block_lost_1": ("Block lost (1 step)", "", "↓", "share of moving windows, block not found"),
     "block_lost_8": ("Block lost (chunk)", "", "↓", "same after gain_chunk steps"),
+    "agent_noop_gain_1": ("Agent gain under a_∅ (1 step)", "", "→ 0", "ours: same windows, a_∅"),
+    "agent_noop_gain_8": ("Agent gain under a_∅ (chunk)", "", "→ 0", "ours: same, gain_chunk"),
+    "block_noop_gain_1": ("Block gain under a_∅ (1 step)", "", "→ 0", "ours: same windows, a_∅"),
+    "block_noop_gain_8": ("Block gain under a_∅ (chunk)", "", "→ 0", "ours: same, gain_chunk"),
 }
 
 DEFINITIONS = {
@@ -102,7 +111,10 @@ DEFINITIONS = {
     "(start: the tokenizer's reconstruction of x_t); gain = mean of <p^ - p^_t, p - p_t> / "
     "||p - p_t||^2 over windows whose object moved more than gain_min_displacement world units "
     "(of 512); *_lost_k: share of those windows whose predicted object was not found (left out "
-    "of the gain)",
+    "of the gain); *_noop_gain_k: the same gain of a rollout of the same windows with every "
+    "action replaced by a_∅ (same sampling noise), against the same real motion: the part of the "
+    "gain that does not come from the action (near 0 for a model that moves things because the "
+    "action does)",
     "action_energy": "E_s(a) = RMS(v^s(x_tau, tau, a) - v^s(x_tau, tau, a_∅)) at the same x_tau, "
     "tau, context and planner state, averaged over the Euler nodes of the sampled path",
     "drift_100": "mean over k = 1..K of d(z^_{t+k}, z_{t+k}) in a self-conditioned rollout with "
