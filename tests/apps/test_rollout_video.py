@@ -108,10 +108,11 @@ def test_inference_options_reach_the_model_and_bad_ones_are_refused(
                "model.sample_temperature=0.5"])  # fmt: skip
     assert rc == 0 and loaded[-1][0].cfg.action_guidance == 3.0
     assert loaded[-1][0].cfg.sample_temperature == 0.5
-    # a command whose CHECKPOINT is required does not take an option in its place
-    rc = main(["simulate", "model.action_guidance=2", "--out", str(tmp_path / "sim")])
-    err = capsys.readouterr().err
-    assert rc == 2 and "CHECKPOINT is required" in err
+    # an option that argparse took for the optional CHECKPOINT is moved back (shipped model)
+    args = argparse.Namespace(checkpoint="model.action_guidance=2",
+                              inference=["model.sample_temperature=0.5"])  # fmt: skip
+    assert inference_overrides(args) == ["model.action_guidance=2", "model.sample_temperature=0.5"]
+    assert args.checkpoint is None
     for bad, named in (
         ("model.renderer_dim=8", "renderer_dim"),
         ("action_guidance=2", "model.KEY"),

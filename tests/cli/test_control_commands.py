@@ -5,6 +5,7 @@ states in the real runs, resuming, and one-line errors for bad checkpoints and d
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -117,23 +118,37 @@ def test_bad_inputs_give_one_line_errors(pusht, tmp_path, capsys):
     assert "reward head" in msg and "model.reward_head=true" in msg
 
 
-def test_simulate_and_plan_default_to_the_shipped_model(tmp_path):
+def test_simulate_and_plan_default_to_the_shipped_model(tmp_path, monkeypatch, capsys):
     """Without CHECKPOINT (or with ``pretrained:pusht``) both commands run the shipped model,
-    whose own metadata replaces the episode store: its frame size, action bounds and the
-    proprioception head's state statistics."""
-    from sampo.control.pretrained import read_dataset_info, shipped_dir
+    whose ``dataset.json`` replaces the episode store: the imagined environments get its state
+    statistics (the proprioception head's agent position in world units); cached episodes are
+    keyed by the shipped weights too; a bad name or metadata is a one-line error."""
+    import sampo.evaluation.policy_ranking as pr
+    from sampo.control.pretrained import shipped_dir
     from sampo.evaluation.pusht_world import open_pusht_world
 
-    world = open_pusht_world("pretrained:pusht")
-    meta, mean, std = read_dataset_info(shipped_dir("pusht"))
-    assert world.store is None and world.meta.to_json() == meta.to_json()
-    np.testing.assert_array_equal(world.state_mean, mean)
-    np.testing.assert_array_equal(world.state_std, std)
+    norm = json.loads((shipped_dir("pusht") / "dataset.json").read_text())["state_norm"]
+    world = open_pusht_world()
+    assert world.store is None and world.shipped
     assert world.data == shipped_dir("pusht") / "dataset.json"
+    assert "weights" in world.resume_keys()
+    seen = []
+    real_env = pr.WorldModelVectorEnv
+
+    def spy(*args, **kw):
+        seen.append((args[2], kw["state_mean"], kw["state_std"]))
+        return real_env(*args, **kw)
+
+    monkeypatch.setattr(pr, "WorldModelVectorEnv", spy)
     sim = tmp_path / "sim"
-    assert main(["simulate", "--out", str(sim), "--episodes", "1", "--steps", "2", "--chunk",
-                 "2", "--policies", "hold", "random", "--batch", "1", "--videos", "0",
-                 "--quiet"]) == 0  # fmt: skip
+    assert main(["simulate", "pretrained:pusht", "--out", str(sim), "--episodes", "1", "--steps",
+                 "2", "--chunk", "2", "--policies", "hold", "random", "--batch", "1",
+                 "--videos", "0", "--quiet"]) == 0  # fmt: skip
+    assert len(seen) == 2
+    for dataset, mean, std in seen:
+        assert dataset is not None and not hasattr(dataset, "episode_ids")  # metadata only
+        np.testing.assert_allclose(mean, norm["mean"], rtol=1e-6)
+        np.testing.assert_allclose(std, norm["std"], rtol=1e-6)
     r = json.loads((sim / "ranking.json").read_text())
     assert Path(r["checkpoint"]) == shipped_dir("pusht") and r["heads"]["proprio"]
     for p in r["policies"].values():
@@ -142,4 +157,21 @@ def test_simulate_and_plan_default_to_the_shipped_model(tmp_path):
     assert main(["plan", "--out", str(plan), "--episodes", "1", "--steps", "2", "--samples",
                  "4", "--horizon", "2", "--iterations", "1", "--replan", "2",
                  "--methods", "world_model", "random", "--quiet"]) == 0  # fmt: skip
-    assert np.isfinite(json.loads((plan / "mpc.json").read_text())["world_model"]["return"])
+    m = json.loads((plan / "mpc.json").read_text())
+    assert np.isfinite(m["world_model"]["return"]) and m["data"].endswith("dataset.json")
+
+    def err(*args):
+        capsys.readouterr()
+        assert main(list(args)) == 2
+        msg = capsys.readouterr().err.strip()
+        assert "\n" not in msg
+        return msg
+
+    assert "no shipped model 'nope'" in err("simulate", "pretrained:nope", "--out", str(sim))
+    bad = tmp_path / "shipped"
+    shutil.copytree(shipped_dir("pusht"), bad)
+    meta = json.loads((bad / "dataset.json").read_text())
+    meta["state_norm"] = {"mean": [0.0], "std": [1.0]}
+    (bad / "dataset.json").write_text(json.dumps(meta))
+    msg = err("plan", str(bad), "--out", str(plan))
+    assert "dataset.json" in msg and "state_norm" in msg

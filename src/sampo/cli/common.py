@@ -37,17 +37,15 @@ def add_inference(p: argparse.ArgumentParser) -> None:
     )
 
 
-def inference_overrides(args: argparse.Namespace, checkpoint_optional: bool = True) -> list[str]:
-    """``args.inference``, checked; an option that argparse took for an optional CHECKPOINT
+def inference_overrides(args: argparse.Namespace) -> list[str]:
+    """``args.inference``, checked; an option that argparse took for the optional CHECKPOINT
     (``sampo rollout model.action_guidance=2 --data D ...``) is moved back and CHECKPOINT
-    becomes the default; in place of a required one it is an error."""
+    becomes the default (the shipped model)."""
     from sampo.core.config import ConfigError
 
     items = list(getattr(args, "inference", None) or [])
     ckpt = getattr(args, "checkpoint", None)
     if isinstance(ckpt, str) and ckpt.startswith("model.") and "=" in ckpt:
-        if not checkpoint_optional:
-            raise ConfigError(f"CHECKPOINT is required before the inference option {ckpt!r}")
         items.insert(0, ckpt)
         args.checkpoint = None
     for item in items:

@@ -151,8 +151,7 @@ def make_controller(world: PushTWorld, method: str, cfg: PlanEvalConfig):
 
 
 def _key(world: PushTWorld, cfg: PlanEvalConfig, method: str) -> str:
-    keys = {**asdict(cfg), "methods": [method], "checkpoint": str(world.checkpoint.resolve()),
-            "data": str(world.data.resolve())}  # fmt: skip
+    keys = {**asdict(cfg), "methods": [method], **world.resume_keys()}
     if not keys["inference"]:  # the key of runs made before the option existed
         keys.pop("inference")
     if method != "world_model":  # their episodes do not depend on the world-model settings
@@ -217,8 +216,8 @@ def plan(checkpoint: str | Path | None, data: str | Path | None, out: str | Path
     cfg = replace(cfg, plan_ode_steps=planning_steps(cfg.plan_ode_steps, world.model) or [])
     if "world_model" in cfg.methods and cfg.objective == "reward" and not world.heads["reward"]:
         raise ValueError(
-            f"{checkpoint}: objective=reward needs a reward head ({world.no_head('reward')}); "
-            "use shaped or goal"
+            f"{world.checkpoint}: objective=reward needs a reward head "
+            f"({world.no_head('reward')}); use shaped or goal"
         )
     out = Path(out)
     parts = out / "parts"

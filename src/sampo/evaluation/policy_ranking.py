@@ -116,8 +116,8 @@ def uses_head(world: PushTWorld, cfg: RankingConfig) -> bool:
 
 
 def fingerprint(world: PushTWorld, cfg: RankingConfig, name: str) -> str:
-    keys = {**asdict(cfg), "policies": [name], "checkpoint": str(world.checkpoint.resolve()),
-            "data": str(world.data.resolve()), "score": score_kind(world, cfg)}  # fmt: skip
+    keys = {**asdict(cfg), "policies": [name], **world.resume_keys(),
+            "score": score_kind(world, cfg)}  # fmt: skip
     if not keys["inference"]:  # the key of runs made before the option existed
         keys.pop("inference")
     return hashlib.sha256(json.dumps(keys, sort_keys=True).encode()).hexdigest()[:16]

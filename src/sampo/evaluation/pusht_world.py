@@ -50,6 +50,22 @@ class PushTWorld:
             self.meta = self.store.meta
 
     @property
+    def shipped(self) -> bool:
+        """A shipped model (its metadata in ``dataset.json``, no episode store)."""
+        return self.store is None
+
+    def resume_keys(self) -> dict[str, str]:
+        """What the cached episodes of ``sampo simulate`` / ``sampo plan`` depend on besides
+        their settings: the paths, and for a shipped model (replaced in place by a retrain or
+        an upgrade) the hash of its weights too."""
+        keys = {"checkpoint": str(self.checkpoint.resolve()), "data": str(self.data.resolve())}
+        if self.shipped:
+            from sampo.control.pretrained import world_fingerprint
+
+            keys["weights"] = world_fingerprint(self.model)
+        return keys
+
+    @property
     def dataset(self):
         """What the world-model environments take: the store, or just its metadata."""
         return self.store if self.store is not None else self.meta
@@ -116,15 +132,13 @@ def open_pusht_world(checkpoint: str | Path | None = None, data: str | Path | No
     if root.name == DATASET_FILE and root.is_file():
         meta, mean, std = read_dataset_info(root.parent)
         where = root
-        if not len(mean):
-            mean = std = None
     else:
         store = EpisodeStore.open(root)
         meta, where = store.meta, root / "meta.json"
     if "pusht" not in (meta.source or "").lower():
         raise ValueError(
             f"{where}: source {meta.source!r} is not gym-pusht; these commands "
-            "replay the store's task in the real gym-pusht simulator"
+            "replay the dataset's task in the real gym-pusht simulator"
         )
     h, w = (int(x) for x in meta.image_shape[:2])
     if meta.action_dim != 2 or h != w:
@@ -137,7 +151,16 @@ def open_pusht_world(checkpoint: str | Path | None = None, data: str | Path | No
         raise ValueError(f"{ckpt}: action-free world model (action_conditioned=false)")
     if model.cfg.action_dim != meta.action_dim:
         raise ValueError(
-            f"{ckpt}: model.action_dim={model.cfg.action_dim}, the store's actions have "
-            f"{meta.action_dim}"
+            f"{ckpt}: model.action_dim={model.cfg.action_dim}, the dataset's actions have "
+            f"{meta.action_dim} ({where})"
         )
+    if store is None:
+        p = int(model.cfg.proprio_dim)
+        if p and (len(mean) != p or len(std) != p):
+            raise ValueError(
+                f"{root}: field 'state_norm' has {len(mean)} values, the model's "
+                f"proprioception head model.proprio_dim={p}"
+            )
+        if not p:
+            mean = std = None
     return PushTWorld(model, tokenizer, store, ckpt, root, meta, mean, std)
