@@ -134,3 +134,24 @@ def test_the_no_op_gains_roll_the_same_windows_out_under_a_null(tmp_path, monkey
         for k in ("1", "8"):
             assert m[f"{obj}_gain_{k}"] == pytest.approx(1.0, abs=0.05)
             assert m[f"{obj}_noop_gain_{k}"] == pytest.approx(0.0, abs=0.05)
+
+
+def test_without_a_null_the_no_op_gains_are_null_with_the_reason(tmp_path, monkeypatch):
+    import sampo.evaluation.gains as gains
+    from sampo.evaluation.eval_data import EvalData
+
+    calls = []
+    real = gains.predict_chunk
+    monkeypatch.setattr(gains, "predict_chunk", lambda *a, **k: calls.append(a) or real(*a, **k))
+    monkeypatch.setattr(EvalData, "has_noop", property(lambda self: False))
+    data = write_pusht_like_store(tmp_path / "pusht")
+    rc, err = _eval(
+        str(_awake_checkpoint(tmp_path / "ckpt")), "--data", str(data), "--protocol",
+        "pusht-fast", "--out", str(tmp_path / "r"), "--no-figures", "--quiet", "num_videos=2",
+        "horizon=2", "samples=1", "cf_clips=6", "drift_horizon=2", "gain_chunk=4",
+    )  # fmt: skip
+    assert rc == 0, err
+    m = json.loads((tmp_path / "r" / "metrics.json").read_text())
+    assert len(calls) == 1  # one batch of 6 windows, rolled out once
+    for key in gains.NOOP_KEYS:
+        assert m[key] is None and "no no-op action" in m["notes"][key]

@@ -14,13 +14,17 @@ than ``gain_min_displacement`` world units (the frame is 512 units wide). A wind
 predicted object is not found (faded away, or off the frame) is left out of the gain and counted
 in ``*_lost_k``, the share of such windows among those with real motion.
 
-The same windows are rolled out a second time with every action replaced by a_∅ (the same
-sampling noise), and the gains of that rollout against the same real motion are
-``*_noop_gain_k``: how much of the gain does not come from the action (the context's momentum,
-or a habit of the data such as the block going toward the goal, where the data's pusher takes
-it). The real agent does not move under a_∅, and the block only while it slides, so for a model
-that moves things because the action does, ``*_noop_gain_k`` is near 0 and the gain minus it is
-the action's share.
+The same windows are rolled out a second time with every action of the chunk replaced by a_∅
+(the history's actions and the sampling noise unchanged), and the gains of that rollout
+against the same real motion are ``*_noop_gain_k`` (their window counts ``*_noop_gain_k_windows``
+in the counts): the part of the motion that the model makes without the action, such as a habit
+of the data (the block going toward the goal, where the data's pusher takes it). They are not 0
+for the real system: gym-pusht's agent follows its PD target with a lag, so under a_∅ it moves
+on for about a step and pushes the block while it does; the block does not slide on (the space's
+damping 0 takes a free body's velocity away at every step). On the quickstart's test episodes
+the real system scores 0.20 / 0.03 (agent, 1 / 8 steps) and 0.42 / 0.06 (block)
+(``benchmarks/noop_gain_floor.py``); a model that moves things because the action does scores
+about that. Data without an a_∅ get nulls, with the reason.
 """
 
 from __future__ import annotations
@@ -104,10 +108,15 @@ def pusht_gains(ctx: EvalContext, seed: int) -> PushTGains:
         for key in KEYS:
             ctx.note(key, why)
         return PushTGains()
+    noop = data.has_noop
+    if not noop:
+        for key in NOOP_KEYS:
+            ctx.note(key, "the dataset has no no-op action a_∅ (noop_action is null)")
     true, pred, pred_noop = [], [], []
     for j, b in ctx.batches(data.anchors(points, p.context, k)):
         start = b.context[-1][:, -1]  # the real z_t
-        for actions, frames in ((b.actions, pred), (torch.zeros_like(b.actions), pred_noop)):
+        runs = [(b.actions, pred)] + [(torch.zeros_like(b.actions), pred_noop)] * noop
+        for actions, frames in runs:
             z = predict_chunk(
                 model, b.context, b.context_actions, actions, stage_seed(seed, 7, j), dtype=o.dtype
             )[-1]  # finest scale z^S = f^0: (B, K, C, h, w); a zero action is a_∅
@@ -120,9 +129,12 @@ def pusht_gains(ctx: EvalContext, seed: int) -> PushTGains:
     ctx.counts["gain_windows"] = len(points)
     true = np.stack(true)
     out = frame_gains(true, np.concatenate(pred), p.gain_min_displacement, ctx.counts)
-    noop = frame_gains(true, np.concatenate(pred_noop), p.gain_min_displacement, {})
-    for key in NOOP_KEYS:
-        setattr(out, key, getattr(noop, key.replace("_noop", "")))
+    if noop:
+        counts: dict[str, int] = {}
+        under = frame_gains(true, np.concatenate(pred_noop), p.gain_min_displacement, counts)
+        for key in NOOP_KEYS:
+            setattr(out, key, getattr(under, key.replace("_noop", "")))
+            ctx.counts[f"{key}_windows"] = counts[f"{key.replace('_noop', '')}_windows"]
     for obj in ("agent", "block"):
         for k in ("1", "8"):
             n = ctx.counts[f"{obj}_moving_{k}"]
@@ -134,10 +146,10 @@ def pusht_gains(ctx: EvalContext, seed: int) -> PushTGains:
                 )
                 ctx.note(f"{obj}_gain_{k}", why)
                 ctx.note(f"{obj}_lost_{k}", why)
-            for key in (f"{obj}_gain_{k}", f"{obj}_noop_gain_{k}"):
+            for key in (f"{obj}_gain_{k}", f"{obj}_noop_gain_{k}")[: 1 + noop]:
                 if n and getattr(out, key) is None:
                     ctx.note(key, f"the predicted {obj} was not found in any of the {n} windows "
                              "where it moved")  # fmt: skip
-            if n == 0:
+            if n == 0 and noop:
                 ctx.note(f"{obj}_noop_gain_{k}", why)
     return out

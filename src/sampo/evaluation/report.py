@@ -78,10 +78,10 @@ DESCRIPTIONS: dict[str, tuple[str, str, str, str]] = {
     "agent_lost_8": ("Agent lost (chunk)", "", "↓", "same after gain_chunk steps"),
     "block_lost_1": ("Block lost (1 step)", "", "↓", "share of moving windows, block not found"),
     "block_lost_8": ("Block lost (chunk)", "", "↓", "same after gain_chunk steps"),
-    "agent_noop_gain_1": ("Agent gain under a_∅ (1 step)", "", "→ 0", "ours: same windows, a_∅"),
-    "agent_noop_gain_8": ("Agent gain under a_∅ (chunk)", "", "→ 0", "ours: same, gain_chunk"),
-    "block_noop_gain_1": ("Block gain under a_∅ (1 step)", "", "→ 0", "ours: same windows, a_∅"),
-    "block_noop_gain_8": ("Block gain under a_∅ (chunk)", "", "→ 0", "ours: same, gain_chunk"),
+    "agent_noop_gain_1": ("Agent gain under a_∅ (1 step)", "", "→ 0.20", "ours: same, a_∅"),
+    "agent_noop_gain_8": ("Agent gain under a_∅ (chunk)", "", "→ 0.03", "ours: same, a_∅"),
+    "block_noop_gain_1": ("Block gain under a_∅ (1 step)", "", "→ 0.42", "ours: same, a_∅"),
+    "block_noop_gain_8": ("Block gain under a_∅ (chunk)", "", "→ 0.06", "ours: same, a_∅"),
 }
 
 DEFINITIONS = {
@@ -112,9 +112,11 @@ DEFINITIONS = {
     "||p - p_t||^2 over windows whose object moved more than gain_min_displacement world units "
     "(of 512); *_lost_k: share of those windows whose predicted object was not found (left out "
     "of the gain); *_noop_gain_k: the same gain of a rollout of the same windows with every "
-    "action replaced by a_∅ (same sampling noise), against the same real motion: the part of the "
-    "gain that does not come from the action (near 0 for a model that moves things because the "
-    "action does)",
+    "action of the chunk replaced by a_∅ (same history and sampling noise), against the same "
+    "real motion: the motion the model makes without the action. The real PushT system scores "
+    "0.20 / 0.03 (agent, 1 step / chunk of 8) and 0.42 / 0.06 (block) there, as its agent "
+    "follows the PD target with a lag (benchmarks/noop_gain_floor.py, the quickstart's test "
+    "episodes); these are the '→' values of the table",
     "action_energy": "E_s(a) = RMS(v^s(x_tau, tau, a) - v^s(x_tau, tau, a_∅)) at the same x_tau, "
     "tau, context and planner state, averaged over the Euler nodes of the sampled path",
     "drift_100": "mean over k = 1..K of d(z^_{t+k}, z_{t+k}) in a self-conditioned rollout with "
