@@ -96,6 +96,18 @@ def test_other_data_is_not_pusht():
     assert is_pusht(meta)
 
 
+def _eval_small(tmp_path) -> dict:
+    """``sampo eval`` of an untrained model on 6 windows of PushT-like data: its metrics.json."""
+    data = write_pusht_like_store(tmp_path / "pusht")
+    rc, err = _eval(
+        str(_awake_checkpoint(tmp_path / "ckpt")), "--data", str(data), "--protocol",
+        "pusht-fast", "--out", str(tmp_path / "r"), "--no-figures", "--quiet", "num_videos=2",
+        "horizon=2", "samples=1", "cf_clips=6", "drift_horizon=2", "gain_chunk=4",
+    )  # fmt: skip
+    assert rc == 0, err
+    return json.loads((tmp_path / "r" / "metrics.json").read_text())
+
+
 def test_the_no_op_gains_roll_the_same_windows_out_under_a_null(tmp_path, monkeypatch):
     """``*_noop_gain_k``: each batch of gain windows is rolled out twice with the same sampling
     seed, under its true actions and under a_∅ (zero centred actions), and the no-op keys hold
@@ -117,19 +129,12 @@ def test_the_no_op_gains_roll_the_same_windows_out_under_a_null(tmp_path, monkey
 
     monkeypatch.setattr(gains, "predict_chunk", spy)
     monkeypatch.setattr(gains, "frame_gains", fake_gains)
-    data = write_pusht_like_store(tmp_path / "pusht")
-    rc, err = _eval(
-        str(_awake_checkpoint(tmp_path / "ckpt")), "--data", str(data), "--protocol",
-        "pusht-fast", "--out", str(tmp_path / "r"), "--no-figures", "--quiet", "num_videos=2",
-        "horizon=2", "samples=1", "cf_clips=6", "drift_horizon=2", "gain_chunk=4",
-    )  # fmt: skip
-    assert rc == 0, err
+    m = _eval_small(tmp_path)
     assert len(calls) >= 2 and len(calls) % 2 == 0
     for (acts, seed), (null, seed0) in zip(calls[::2], calls[1::2]):
         assert seed == seed0 and bool(acts.abs().sum() > 0)
         assert torch.equal(null, torch.zeros_like(acts))
     assert len(shapes) == 2 and shapes[0] == shapes[1] == (6, 3, 64, 64, 3)
-    m = json.loads((tmp_path / "r" / "metrics.json").read_text())
     for obj in ("agent", "block"):
         for k in ("1", "8"):
             assert m[f"{obj}_gain_{k}"] == pytest.approx(1.0, abs=0.05)
@@ -144,14 +149,7 @@ def test_without_a_null_the_no_op_gains_are_null_with_the_reason(tmp_path, monke
     real = gains.predict_chunk
     monkeypatch.setattr(gains, "predict_chunk", lambda *a, **k: calls.append(a) or real(*a, **k))
     monkeypatch.setattr(EvalData, "has_noop", property(lambda self: False))
-    data = write_pusht_like_store(tmp_path / "pusht")
-    rc, err = _eval(
-        str(_awake_checkpoint(tmp_path / "ckpt")), "--data", str(data), "--protocol",
-        "pusht-fast", "--out", str(tmp_path / "r"), "--no-figures", "--quiet", "num_videos=2",
-        "horizon=2", "samples=1", "cf_clips=6", "drift_horizon=2", "gain_chunk=4",
-    )  # fmt: skip
-    assert rc == 0, err
-    m = json.loads((tmp_path / "r" / "metrics.json").read_text())
+    m = _eval_small(tmp_path)
     assert len(calls) == 1  # one batch of 6 windows, rolled out once
     for key in gains.NOOP_KEYS:
         assert m[key] is None and "no no-op action" in m["notes"][key]
