@@ -4,6 +4,7 @@ states in the real runs, resuming, and one-line errors for bad checkpoints and d
 
 from __future__ import annotations
 
+import functools
 import json
 import shutil
 from pathlib import Path
@@ -88,17 +89,20 @@ def test_plan_writes_the_three_controllers(pusht):
     assert "| world_model |" in (out / "mpc.md").read_text()
 
 
+def _one_line_error(capsys, *args) -> str:
+    """The command ``args`` fails with exit status 2 and a one-line message: that message."""
+    capsys.readouterr()
+    assert main(list(args)) == 2
+    msg = capsys.readouterr().err.strip()
+    assert "\n" not in msg
+    return msg
+
+
 def test_bad_inputs_give_one_line_errors(pusht, tmp_path, capsys):
     root, store, run = pusht
 
-    def err(*args):
-        capsys.readouterr()
-        assert main(list(args)) == 2
-        msg = capsys.readouterr().err.strip()
-        assert "\n" not in msg
-        return msg
-
     out = str(tmp_path / "o")
+    err = functools.partial(_one_line_error, capsys)
     assert "not found" in err("simulate", str(tmp_path / "none"), "--out", out)
     bad = tmp_path / "bad"
     save_pusht_checkpoint(bad)
@@ -160,13 +164,7 @@ def test_simulate_and_plan_default_to_the_shipped_model(tmp_path, monkeypatch, c
     m = json.loads((plan / "mpc.json").read_text())
     assert np.isfinite(m["world_model"]["return"]) and m["data"].endswith("dataset.json")
 
-    def err(*args):
-        capsys.readouterr()
-        assert main(list(args)) == 2
-        msg = capsys.readouterr().err.strip()
-        assert "\n" not in msg
-        return msg
-
+    err = functools.partial(_one_line_error, capsys)
     assert "no shipped model 'nope'" in err("simulate", "pretrained:nope", "--out", str(sim))
     bad = tmp_path / "shipped"
     shutil.copytree(shipped_dir("pusht"), bad)
