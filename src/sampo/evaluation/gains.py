@@ -115,7 +115,9 @@ def pusht_gains(ctx: EvalContext, seed: int) -> PushTGains:
     true, pred, pred_noop = [], [], []
     for j, b in ctx.batches(data.anchors(points, p.context, k)):
         start = b.context[-1][:, -1]  # the real z_t
-        runs = [(b.actions, pred)] + [(torch.zeros_like(b.actions), pred_noop)] * noop
+        runs = [(b.actions, pred)]
+        if noop:
+            runs.append((torch.zeros_like(b.actions), pred_noop))
         for actions, frames in runs:
             z = predict_chunk(
                 model, b.context, b.context_actions, actions, stage_seed(seed, 7, j), dtype=o.dtype
@@ -139,17 +141,17 @@ def pusht_gains(ctx: EvalContext, seed: int) -> PushTGains:
         for k in ("1", "8"):
             n = ctx.counts[f"{obj}_moving_{k}"]
             steps = "1 step" if k == "1" else f"{p.gain_chunk} steps"
+            gains = [f"{obj}_gain_{k}"] + ([f"{obj}_noop_gain_{k}"] if noop else [])
             if n == 0:
                 why = (
                     f"no window where the true {obj} moved > {p.gain_min_displacement} world "
                     f"units in {steps}"
                 )
-                ctx.note(f"{obj}_gain_{k}", why)
-                ctx.note(f"{obj}_lost_{k}", why)
-            for key in (f"{obj}_gain_{k}", f"{obj}_noop_gain_{k}")[: 1 + noop]:
-                if n and getattr(out, key) is None:
+                for key in (*gains, f"{obj}_lost_{k}"):
+                    ctx.note(key, why)
+                continue
+            for key in gains:
+                if getattr(out, key) is None:
                     ctx.note(key, f"the predicted {obj} was not found in any of the {n} windows "
                              "where it moved")  # fmt: skip
-            if n == 0 and noop:
-                ctx.note(f"{obj}_noop_gain_{k}", why)
     return out

@@ -19,12 +19,18 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
 import yaml
 
-from sampo.control.pretrained import DATASET_FILE, read_dataset_info, resolve_checkpoint
+from sampo.control.pretrained import (
+    DATASET_FILE,
+    read_dataset_info,
+    resolve_checkpoint,
+    world_fingerprint,
+)
 from sampo.control.world_spec import load_world
 from sampo.data.meta import DatasetMeta
 from sampo.data.store import EpisodeStore
@@ -60,10 +66,13 @@ class PushTWorld:
         an upgrade) the hash of its weights too."""
         keys = {"checkpoint": str(self.checkpoint.resolve()), "data": str(self.data.resolve())}
         if self.shipped:
-            from sampo.control.pretrained import world_fingerprint
-
-            keys["weights"] = world_fingerprint(self.model)
+            keys["weights"] = self.weights_hash
         return keys
+
+    @cached_property
+    def weights_hash(self) -> str:
+        """:func:`sampo.control.pretrained.world_fingerprint` of the model, hashed once."""
+        return world_fingerprint(self.model)
 
     @property
     def dataset(self):

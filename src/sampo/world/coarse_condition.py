@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import torch
 
+from sampo.world.loss_ops import normal, uniform
 from sampo.world.world_model import initial_noise
 
 
@@ -54,11 +55,11 @@ def flow_coarse_condition(model, x1, history, states, action, generator=None) ->
     if cfg.coarse_condition == "none":  # render_context zeroes every coarse slot
         return cond
     if cfg.coarse_noise > 0:
-        sigma = cfg.coarse_noise * torch.rand((m, 1, 1, 1), generator=generator).to(dev)
-        noise = [torch.randn(x.shape, generator=generator).to(dev) for x in x1[:-1]]
+        sigma = cfg.coarse_noise * uniform((m, 1, 1, 1), generator, dev)
+        noise = [normal(x.shape, generator, dev) for x in x1[:-1]]
         cond = [x + sigma * n for x, n in zip(x1[:-1], noise)] + [x1[-1]]
     if cfg.coarse_generated > 0 and cfg.num_scales > 1:
-        use = torch.rand((m,), generator=generator).to(dev) < cfg.coarse_generated
+        use = uniform((m,), generator, dev) < cfg.coarse_generated
         if use.any():  # sample only the transitions that take a generated condition
             idx = use.nonzero().squeeze(1)
             gen = generated_coarse(

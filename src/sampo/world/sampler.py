@@ -162,10 +162,10 @@ class FastSampler:
         model, cfg = self.model, self.model.cfg
         b, dev = states[0].shape[0], states[0].device
         out, drift, control = [], [], []
+        fine = history[-1][:, -1]  # z_t^S (coarse_fine_context)
         for s in range(len(cfg.scales)):
             x0 = initial_noise(cfg, s, b, dev, noise, generator)
             n = steps[s] if isinstance(steps, list) else steps
-            fine = history[-1][:, -1]
             x1, d, c = self._solve(x0, s, out, history[s], states[s], action, n, solver, fine)
             out.append(model.from_flow(x1, history[s]))
             drift.append(d)
