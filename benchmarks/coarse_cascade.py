@@ -26,7 +26,6 @@ gain of one step) and the median of the per-pair ratios.
 from __future__ import annotations
 
 import argparse
-import os
 import platform
 import shlex
 import sys
@@ -44,6 +43,9 @@ from sampo.data.pusht_detect import detect
 from sampo.data.store import EpisodeStore
 from sampo.world.persist import model_dir
 from sampo.world.world_model import initial_noise
+
+sys.path.insert(0, str(Path(__file__).parent))
+from speed_common import load_average  # noqa: E402
 
 WORLD = 512.0
 
@@ -170,7 +172,7 @@ def main(argv=None) -> dict:
         "machine": {
             "platform": platform.platform(),
             "threads": args.threads,
-            "load_average": [round(x, 2) for x in os.getloadavg()],
+            "load_average": load_average(),
         },  # fmt: skip
     }
     if args.out:
