@@ -2,8 +2,12 @@
 """Pack a finished `sampo quickstart` run into the package as the shipped model, with its card.
 
     python scripts/ship_pretrained.py RUN [--name pusht] [--commit SHA] [--command "..."]
+    python scripts/ship_pretrained.py RUN --eval EVAL [--steer STEER.json] [--data DIR] ...
 
-RUN is the quickstart's output folder (finished: RUN/eval/metrics.json exists). Writes
+RUN is the quickstart's output folder (finished: RUN/eval/metrics.json exists), or, with
+`--eval`, a fine-tune (`sampo train --init MODEL --out RUN`) evaluated by `sampo eval RUN/model
+--out EVAL`; its card keeps the provenance of the shipped model the fine-tune started from and
+lists the fine-tuning stages (sampo.apps.ship_finetune). Writes
 src/sampo/pretrained_models/NAME/ (see sampo.apps.ship): float16 weight matrices, xz-compressed,
 card.json and MODEL_CARD.md with the float32 / float16 checks side by side. `--commit` defaults
 to the HEAD of `--source` (the checkout that ran the quickstart), else of this checkout.
@@ -36,22 +40,52 @@ def main(argv: list[str] | None = None) -> int:
         "--command", help="command that trained it (default: sampo quickstart --out RUN)"
     )
     p.add_argument("--note", help="a remark for the card (e.g. how the preset was changed)")
+    p.add_argument("--eval", metavar="DIR", help="RUN is a fine-tune; DIR: its sampo eval")
+    p.add_argument("--steer", metavar="JSON", help="benchmarks/steer_from_rest.py's result")
+    p.add_argument("--data", metavar="DIR", help="fine-tune's store (default: the eval's)")
     p.add_argument("--clips", type=int, default=256, help="test windows of the precision check")
-    p.add_argument("--replace", action="store_true", help="replace a shipped model with better CF")
+    p.add_argument("--replace", action="store_true",
+                   help="replace the shipped model even if the run's CF Acc is lower")  # fmt: skip
     p.add_argument(
         "--dest", metavar="DIR", help="folder of shipped models (default: the package's)"
     )
     args = p.parse_args(argv)
     from sampo.apps.ship import ship_run
+    from sampo.apps.ship_finetune import ship_finetune
 
     run = Path(args.run)
-    if not (run / "eval" / "metrics.json").exists():
+    if args.eval is None and (args.steer or args.data):
+        p.error("--steer and --data go with --eval (a fine-tune)")
+    if args.eval is None and not (run / "eval" / "metrics.json").exists():
         print(f"ship_pretrained: error: {run}/eval/metrics.json: run not finished", file=sys.stderr)
         return 2
     commit = args.commit or git_head(Path(args.source or Path(__file__).parent))
     try:
-        card = ship_run(run, args.name, args.dest, commit, args.command, args.clips, args.replace,
-                        note=args.note)  # fmt: skip
+        if args.eval is not None:
+            card = ship_finetune(
+                run,
+                args.eval,
+                args.name,
+                args.data,
+                args.steer,
+                args.dest,
+                commit,
+                args.command,
+                args.clips,
+                args.replace,
+                note=args.note,
+            )
+        else:
+            card = ship_run(
+                run,
+                args.name,
+                args.dest,
+                commit,
+                args.command,
+                args.clips,
+                args.replace,
+                note=args.note,
+            )
     except (FileNotFoundError, ValueError) as exc:
         print(f"ship_pretrained: error: {exc}", file=sys.stderr)
         return 2

@@ -30,10 +30,16 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 
 from sampo import __version__
+from sampo.apps.ship_checks import (
+    ODE_CANDIDATES,
+    fewer_ode_steps,
+    one_step,
+    test_frames,
+    tokenizer_psnr,
+)
 from sampo.control.pretrained import (
     CARD_FILE,
     CARD_MD,
@@ -45,9 +51,8 @@ from sampo.control.pretrained import (
 from sampo.core.io import XZ_SUFFIX, atomic_write_json, atomic_write_text, file_sha256, read_json
 
 MAX_BYTES = 10_000_000
-ODE_CANDIDATES = [[4, 4, 3, 3], [2, 2, 2, 2]]
-ODE_TOLERANCE = (1.0, 0.1)  # CF Acc points, one-step PSNR dB
-METRIC_KEYS = ("cf_acc", "aa_cos", "noop_res", "drift_100", "psnr", "ssim", "lpips", "fvd")
+METRIC_KEYS = ("cf_acc", "aa_cos", "action_gain", "agent_gain_8", "block_gain_8", "noop_res",
+               "drift_100", "psnr", "ssim", "lpips", "fvd")  # fmt: skip
 
 
 def half_round(module: torch.nn.Module) -> list[str]:
@@ -83,91 +88,6 @@ def _safetensors_metadata(path: Path) -> dict[str, str] | None:
         return f.metadata()
 
 
-def tokenizer_psnr(tokenizer, frames: np.ndarray, batch: int = 128) -> float:
-    """Mean PSNR (dB) of ``frames`` (N, H, W, 3) uint8 through encode -> decode."""
-    from sampo.metrics.frames import psnr
-
-    vals = []
-    with torch.no_grad():
-        for i in range(0, len(frames), batch):
-            x = torch.from_numpy(frames[i : i + batch])
-            rec = torch.as_tensor(tokenizer.decode(tokenizer.encode(x))).float()
-            vals.append(psnr(rec, x.permute(0, 3, 1, 2)))
-    return float(torch.cat(vals).mean())
-
-
-def one_step(store, model, tokenizer, context: int, cf_chunk: int, clips: int) -> dict:
-    """``sampo train``'s one-step checks on the test split (CF Acc, one-step PSNR)."""
-    from sampo.world.checks import WorldEval
-
-    checks = WorldEval(store, tokenizer, "test", context, 1, clips=clips, cf_chunk=cf_chunk)
-    with torch.no_grad():
-        m = checks.eval_fn(model, 0)
-    keep = ("val_cf_acc", "val_psnr", "val_psnr_moving", "val_copy_last_psnr_moving")
-    return {k.removeprefix("val_"): round(float(m[k]), 4) for k in keep if k in m}
-
-
-def rollout_psnr(store, model, tok, context: int, horizon: int = 8, clips: int = 48) -> float:
-    """Mean PSNR (dB) of ``horizon``-step rollouts under the true actions of ``clips`` test
-    windows (decoded, against the real frames)."""
-    from sampo.core.indexing import spread
-    from sampo.data.windows import WindowDataset
-    from sampo.metrics.frames import psnr
-
-    ds = WindowDataset(store, "test", context, horizon)
-    items = [ds[i] for i in spread(list(range(len(ds))), clips)]
-    if not items:
-        return float("nan")
-    frames = torch.stack([it["frames"] for it in items])
-    acts = torch.stack([it["actions"] for it in items])
-    with torch.no_grad():
-        out = model.rollout(frames[:, :context].numpy(), acts[:, context - 1 :],
-                            context_actions=acts[:, : context - 1] if context > 1 else None,
-                            tokenizer=tok, seed=0)  # fmt: skip
-    truth = frames[:, context:].permute(0, 1, 4, 2, 3)
-    return round(float(psnr(out.frames.clamp(0, 1), truth).mean()), 4)
-
-
-def fewer_ode_steps(store, model, tok, context: int, cf_chunk: int, clips: int,
-                    candidates: list[list[int]]) -> dict:  # fmt: skip
-    """The one-step checks and 8-step rollout PSNR with fewer ODE steps per scale (``sampo play``
-    runs faster with them), and the fewest steps whose CF Acc, one-step PSNR and rollout PSNR
-    stay within ``ODE_TOLERANCE`` of the model's own: the setting ``sampo play`` uses by
-    default."""
-    own = list(model.cfg.ode_steps)
-    rows = {}
-    try:
-        for steps in [own, *candidates]:
-            model.cfg.ode_steps = list(steps)
-            r = one_step(store, model, tok, context, cf_chunk, clips)
-            r["rollout8_psnr"] = rollout_psnr(store, model, tok, context)
-            rows[",".join(map(str, steps))] = r
-    finally:
-        model.cfg.ode_steps = own
-    base = rows[",".join(map(str, own))]
-    play = own
-    for steps in sorted(candidates, key=sum):
-        r = rows[",".join(map(str, steps))]
-        ok_cf = (
-            base.get("cf_acc") is None or r.get("cf_acc", -1) >= base["cf_acc"] - ODE_TOLERANCE[0]
-        )
-        tol = ODE_TOLERANCE[1]
-        ok_db = r["psnr"] >= base["psnr"] - tol and not (
-            r["rollout8_psnr"] < base["rollout8_psnr"] - tol
-        )
-        if ok_cf and ok_db and sum(steps) < sum(play):
-            play = list(steps)
-            break
-    return {"checks": rows, "tolerance": {"cf_acc_points": ODE_TOLERANCE[0],
-            "psnr_db": ODE_TOLERANCE[1]}, "play_ode_steps": play}  # fmt: skip
-
-
-def _test_frames(store, limit: int = 1024) -> np.ndarray:
-    frames = [np.asarray(store.episode(i).frames) for i in store.episode_ids("test")]
-    out = np.concatenate(frames) if frames else np.zeros((0, *store.meta.image_shape), np.uint8)
-    return out[np.linspace(0, len(out) - 1, min(limit, len(out))).astype(int)] if len(out) else out
-
-
 def _run_facts(run: Path) -> dict[str, Any]:
     """What the run's own files say: quickstart.json, eval/metrics.json, world/config.yaml."""
     import yaml
@@ -190,7 +110,11 @@ def build_card(run: Path, facts: dict, store, extra: dict) -> dict[str, Any]:
     qs, ev = facts["quickstart"], facts["eval"]
     meta = store.meta
     splits = {k: len(v) for k, v in meta.splits.items()}
-    one_step = (qs.get("eval") or {}).get("one_step_test") or {}
+    one_step = (qs.get("eval") or {}).get("one_step_test") or {
+        f"val_{k}": v
+        for k, v in extra["precision_check"]["float32"].items()
+        if k != "tokenizer_psnr"
+    }  # a run without one-step figures of its own: the float32 check's
     tok, world = qs["tokenizer"], qs["world"]
     return {
         "name": extra["name"],
@@ -226,7 +150,10 @@ def build_card(run: Path, facts: dict, store, extra: dict) -> dict[str, Any]:
             "one_step_test": one_step,
             "tokenizer_val_psnr": tok.get("psnr"),
             "tokenizer_val_ssim": tok.get("ssim"),
+            "steer_from_rest": facts.get("steer_from_rest"),
         },
+        "finetune": facts.get("finetune"),
+        "replaces": extra.get("replaces"),
         "note": extra.get("note"),
         "config": {"tokenizer": facts["tokenizer_config"], "world": facts["config"]},
         "precision_check": extra["precision_check"],
@@ -249,33 +176,65 @@ def ship_run(
     log=print,
     note: str | None = None,
 ) -> dict[str, Any]:
-    """Pack ``run`` into ``dest_root/name`` (default: the package's folder); returns the card."""
-    from sampo.apps.model_card import render_card
-    from sampo.control.world_spec import load_world
-    from sampo.data.state import StateNormalizer
+    """Pack the quickstart run ``run`` into ``dest_root/name`` (default: the package's folder);
+    returns the card."""
     from sampo.data.store import EpisodeStore
 
     run = Path(run).resolve()
-    dest = Path(dest_root or SHIPPED_ROOT) / name
-    facts = _run_facts(run)
-    store = EpisodeStore.open(run / "data")
-    old_card = dest / CARD_FILE
-    new_cf = facts["eval"].get("cf_acc")
-    if old_card.exists() and not replace:
-        old_cf = ((read_json(old_card, "model card").get("metrics") or {}).get("eval") or {}).get(
-            "cf_acc"
+    return ship_model(run / "world" / "model", EpisodeStore.open(run / "data"), _run_facts(run),
+                      source=run, name=name, dest_root=dest_root, commit=commit,
+                      command=command or f"sampo quickstart --out {run}", clips=clips,
+                      replace=replace, max_bytes=max_bytes, log=log, note=note)  # fmt: skip
+
+
+def _replace_guard(old_card: Path, new_cf: float | None, replace: bool) -> dict | None:
+    """The card being replaced (None: there is none); refuses a lower CF Acc unless ``replace``."""
+    if not old_card.exists():
+        return None
+    old = read_json(old_card, "model card")
+    old_cf = ((old.get("metrics") or {}).get("eval") or {}).get("cf_acc")
+    if not replace and old_cf is not None and (new_cf is None or new_cf < old_cf):
+        raise ValueError(
+            f"{old_card}: the shipped model has CF Acc {old_cf}, the run {new_cf}; "
+            "replace it only by a better one (or pass replace=True / --replace)"
         )
-        if old_cf is not None and (new_cf is None or new_cf < old_cf):
-            raise ValueError(
-                f"{old_card}: the shipped model has CF Acc {old_cf}, the run {new_cf}; "
-                "replace it only by a better one (or pass replace=True / --replace)"
-            )
+    return old
+
+
+def ship_model(
+    model_dir: Path,
+    store,
+    facts: dict[str, Any],
+    *,
+    source: Path,
+    name: str,
+    dest_root: str | Path | None,
+    commit: str | None,
+    command: str,
+    clips: int,
+    replace: bool,
+    max_bytes: int,
+    log,
+    note: str | None,
+) -> dict[str, Any]:
+    """Steps 1-4 of the module's docstring for the saved model ``model_dir``, trained on
+    ``store``, whose card is built from ``facts`` (:func:`_run_facts`' shape)."""
+    from sampo.apps.model_card import render_card
+    from sampo.control.world_spec import load_world
+    from sampo.data.state import StateNormalizer
+
+    dest = Path(dest_root or SHIPPED_ROOT) / name
+    old = _replace_guard(dest / CARD_FILE, facts["eval"].get("cf_acc"), replace)
     cfg_data = facts["config"].get("data") or {}
     context, cf_chunk = int(cfg_data.get("context", 2)), int(cfg_data.get("cf_chunk", 1))
     t0 = time.time()
-    model, tok = load_world(run / "world" / "model")
+    model, tok = load_world(model_dir)
+    base_tok = ((facts.get("finetune") or {}).get("base") or {}).get("tokenizer_fingerprint")
+    if base_tok is not None and base_tok != tok.fingerprint():
+        raise ValueError(f"{model_dir}: tokenizer {tok.fingerprint()} is not the base model's "
+                         f"({base_tok}): a fine-tune trains the world model only")  # fmt: skip
     check: dict[str, Any] = {"split": "test", "clips": clips}
-    frames = _test_frames(store)
+    frames = test_frames(store)
     log(f"[ship] float32: tokenizer PSNR and one-step checks on {len(frames)} test frames")
     check["float32"] = {"tokenizer_psnr": round(tokenizer_psnr(tok, frames), 4),
                         **one_step(store, model, tok, context, cf_chunk, clips)}  # fmt: skip
@@ -312,10 +271,16 @@ def ship_run(
         "tokenizer": tok.fingerprint(),
         "files": {str(p.relative_to(tmp)): file_sha256(p) for p in files},
     }
+    replaced = None
+    if old is not None:
+        replaced = {k: old.get(k) for k in ("shipped_at", "command", "commit")} | {
+            "fingerprint": (old.get("fingerprint") or {}).get("world_model"),
+            "eval": (old.get("metrics") or {}).get("eval"),
+        }
     extra = {"name": name, "commit": commit or "unknown", "precision_check": check,
-             "command": command or f"sampo quickstart --out {run}", "storage": storage,
-             "fingerprint": fingerprint, "note": note, "ode_steps_check": ode}  # fmt: skip
-    card = build_card(run, facts, store, extra)
+             "command": command, "storage": storage, "fingerprint": fingerprint, "note": note,
+             "ode_steps_check": ode, "replaces": replaced}  # fmt: skip
+    card = build_card(source, facts, store, extra)
     atomic_write_json(tmp / CARD_FILE, card)
     atomic_write_text(tmp / CARD_MD, render_card(card))
     total = sum(p.stat().st_size for p in tmp.rglob("*") if p.is_file())
@@ -323,11 +288,11 @@ def ship_run(
         shutil.rmtree(tmp)
         raise ValueError(f"{dest}: the packed model is {total} bytes, over the {max_bytes} limit")
     load_shipped(tmp, name=name)  # loads and matches its fingerprints, or raises
-    old = dest.parent / f".{name}.old-{os.getpid()}"
+    previous = dest.parent / f".{name}.old-{os.getpid()}"
     if dest.exists():
-        os.replace(dest, old)
+        os.replace(dest, previous)
     os.replace(tmp, dest)
-    shutil.rmtree(old, ignore_errors=True)
+    shutil.rmtree(previous, ignore_errors=True)
     log(f"[ship] {dest}: {total} bytes; CF Acc fp32 {check['float32'].get('cf_acc')} / "
         f"fp16 {check['float16_stored'].get('cf_acc')}")  # fmt: skip
     return card
