@@ -32,12 +32,14 @@ def git_head(path: Path) -> str | None:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("run", metavar="RUN", help="finished `sampo quickstart` output folder")
+    p.add_argument("run", metavar="RUN",
+                   help="finished `sampo quickstart` output folder, or with --eval a fine-tune")  # fmt: skip
     p.add_argument("--name", default="pusht", help="shipped model name (default: pusht)")
     p.add_argument("--source", metavar="DIR", help="checkout that ran the quickstart")
     p.add_argument("--commit", help="commit the run was trained at (default: --source's HEAD)")
     p.add_argument(
-        "--command", help="command that trained it (default: sampo quickstart --out RUN)"
+        "--command", help="command that trained it (default: sampo quickstart --out RUN; for a "
+        "fine-tune the stages' sampo train --init INIT --out RUN ...)"
     )
     p.add_argument("--note", help="a remark for the card (e.g. how the preset was changed)")
     p.add_argument("--eval", metavar="DIR", help="RUN is a fine-tune; DIR: its sampo eval")

@@ -1,9 +1,95 @@
-"""``MODEL_CARD.md`` of a shipped model, rendered from its ``card.json``
-(:mod:`sampo.apps.ship`)."""
+"""The card of a shipped model (:mod:`sampo.apps.ship`): ``card.json`` built from a run's facts
+(:func:`build_card`), what a later card keeps of it (:func:`card_record`), and ``MODEL_CARD.md``
+rendered from it (:func:`render_card`)."""
 
 from __future__ import annotations
 
+from datetime import datetime, timezone
+from pathlib import Path
 from typing import Any
+
+import torch
+
+from sampo import __version__
+
+METRIC_KEYS = ("cf_acc", "aa_cos", "action_gain", "agent_gain_8", "block_gain_8", "noop_res",
+               "drift_100", "psnr", "ssim", "lpips", "fvd")  # fmt: skip
+
+
+def build_card(run: Path, facts: dict, store, extra: dict) -> dict[str, Any]:
+    qs, ev = facts["quickstart"], facts["eval"]
+    meta = store.meta
+    splits = {k: len(v) for k, v in meta.splits.items()}
+    one_step = (qs.get("eval") or {}).get("one_step_test") or {
+        f"val_{k}": v
+        for k, v in extra["precision_check"]["float32"].items()
+        if k != "tokenizer_psnr"
+    }  # a run without one-step figures of its own: the float32 check's
+    tok, world = qs["tokenizer"], qs["world"]
+    return {
+        "name": extra["name"],
+        "format": "sampo-shipped-model/1",
+        "sampo_version": __version__,
+        "torch_version": torch.__version__,
+        "shipped_at": datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
+        "source_run": str(run),
+        "command": extra["command"],
+        "commit": extra["commit"],
+        "preset": qs.get("preset"),
+        "protocol": qs.get("protocol"),
+        "data": {
+            "source": meta.source,
+            "collect": (meta.info or {}).get("collect"),
+            "episodes": meta.num_episodes,
+            "frames": meta.num_frames,
+            "splits": splits,
+            "image_shape": list(meta.image_shape),
+            "fps": meta.fps,
+        },
+        "training": {
+            "seconds": qs.get("seconds"),
+            "tokenizer_steps": tok.get("steps"),
+            "tokenizer_seconds": tok.get("train_seconds"),
+            "world_steps": world.get("step"),
+            "world_clips_per_s": world.get("clips_per_s"),
+            "world_status": world.get("status"),
+        },
+        "metrics": {
+            "eval": {k: ev.get(k) for k in METRIC_KEYS},
+            "eval_protocol": qs.get("protocol"),
+            "one_step_test": one_step,
+            "tokenizer_val_psnr": tok.get("psnr"),
+            "tokenizer_val_ssim": tok.get("ssim"),
+            "steer_from_rest": facts.get("steer_from_rest"),
+        },
+        "finetune": facts.get("finetune"),
+        "replaces": extra.get("replaces"),
+        "note": extra.get("note"),
+        "config": {"tokenizer": facts["tokenizer_config"], "world": facts["config"]},
+        "precision_check": extra["precision_check"],
+        "ode_steps_check": extra["ode_steps_check"],
+        "play": {"ode_steps": extra["ode_steps_check"]["play_ode_steps"]},
+        "storage": extra["storage"],
+        "fingerprint": extra["fingerprint"],
+    }
+
+
+def card_record(card: dict[str, Any]) -> dict[str, Any]:
+    """What a new card keeps of an earlier one (the base of a fine-tune, or the model it
+    replaces): provenance, fingerprints, steps, tokenizer training and metrics."""
+    fp, train, metrics = (card.get(k) or {} for k in ("fingerprint", "training", "metrics"))
+    return {k: card.get(k) for k in ("name", "shipped_at", "command", "commit", "preset")} | {
+        "fingerprint": fp.get("world_model"),
+        "tokenizer_fingerprint": fp.get("tokenizer"),
+        "world_steps": train.get("world_steps"),
+        "seconds": train.get("seconds"),
+        "tokenizer": {"steps": train.get("tokenizer_steps"),
+                      "train_seconds": train.get("tokenizer_seconds"),
+                      "psnr": metrics.get("tokenizer_val_psnr"),
+                      "ssim": metrics.get("tokenizer_val_ssim")},
+        "tokenizer_config": (card.get("config") or {}).get("tokenizer"),
+        "eval": metrics.get("eval"),
+    }  # fmt: skip
 
 
 def _fmt(v: Any, digits: int = 4) -> str:

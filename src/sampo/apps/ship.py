@@ -26,13 +26,11 @@ import lzma
 import os
 import shutil
 import time
-from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
 import torch
 
-from sampo import __version__
 from sampo.apps.ship_checks import (
     ODE_CANDIDATES,
     fewer_ode_steps,
@@ -51,8 +49,6 @@ from sampo.control.pretrained import (
 from sampo.core.io import XZ_SUFFIX, atomic_write_json, atomic_write_text, file_sha256, read_json
 
 MAX_BYTES = 10_000_000
-METRIC_KEYS = ("cf_acc", "aa_cos", "action_gain", "agent_gain_8", "block_gain_8", "noop_res",
-               "drift_100", "psnr", "ssim", "lpips", "fvd")  # fmt: skip
 
 
 def half_round(module: torch.nn.Module) -> list[str]:
@@ -104,64 +100,6 @@ def _run_facts(run: Path) -> dict[str, Any]:
             raise ValueError(f"{run / 'quickstart.json'}: missing field {key!r} (run unfinished?)")
     return {"quickstart": qs, "eval": ev, "config": cfg,
             "tokenizer_config": config(run / "tokenizer" / "config.yaml")}  # fmt: skip
-
-
-def build_card(run: Path, facts: dict, store, extra: dict) -> dict[str, Any]:
-    qs, ev = facts["quickstart"], facts["eval"]
-    meta = store.meta
-    splits = {k: len(v) for k, v in meta.splits.items()}
-    one_step = (qs.get("eval") or {}).get("one_step_test") or {
-        f"val_{k}": v
-        for k, v in extra["precision_check"]["float32"].items()
-        if k != "tokenizer_psnr"
-    }  # a run without one-step figures of its own: the float32 check's
-    tok, world = qs["tokenizer"], qs["world"]
-    return {
-        "name": extra["name"],
-        "format": "sampo-shipped-model/1",
-        "sampo_version": __version__,
-        "torch_version": torch.__version__,
-        "shipped_at": datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
-        "source_run": str(run),
-        "command": extra["command"],
-        "commit": extra["commit"],
-        "preset": qs.get("preset"),
-        "protocol": qs.get("protocol"),
-        "data": {
-            "source": meta.source,
-            "collect": (meta.info or {}).get("collect"),
-            "episodes": meta.num_episodes,
-            "frames": meta.num_frames,
-            "splits": splits,
-            "image_shape": list(meta.image_shape),
-            "fps": meta.fps,
-        },
-        "training": {
-            "seconds": qs.get("seconds"),
-            "tokenizer_steps": tok.get("steps"),
-            "tokenizer_seconds": tok.get("train_seconds"),
-            "world_steps": world.get("step"),
-            "world_clips_per_s": world.get("clips_per_s"),
-            "world_status": world.get("status"),
-        },
-        "metrics": {
-            "eval": {k: ev.get(k) for k in METRIC_KEYS},
-            "eval_protocol": qs.get("protocol"),
-            "one_step_test": one_step,
-            "tokenizer_val_psnr": tok.get("psnr"),
-            "tokenizer_val_ssim": tok.get("ssim"),
-            "steer_from_rest": facts.get("steer_from_rest"),
-        },
-        "finetune": facts.get("finetune"),
-        "replaces": extra.get("replaces"),
-        "note": extra.get("note"),
-        "config": {"tokenizer": facts["tokenizer_config"], "world": facts["config"]},
-        "precision_check": extra["precision_check"],
-        "ode_steps_check": extra["ode_steps_check"],
-        "play": {"ode_steps": extra["ode_steps_check"]["play_ode_steps"]},
-        "storage": extra["storage"],
-        "fingerprint": extra["fingerprint"],
-    }
 
 
 def ship_run(
@@ -219,7 +157,7 @@ def ship_model(
 ) -> dict[str, Any]:
     """Steps 1-4 of the module's docstring for the saved model ``model_dir``, trained on
     ``store``, whose card is built from ``facts`` (:func:`_run_facts`' shape)."""
-    from sampo.apps.model_card import render_card
+    from sampo.apps.model_card import build_card, card_record, render_card
     from sampo.control.world_spec import load_world
     from sampo.data.state import StateNormalizer
 
@@ -271,12 +209,9 @@ def ship_model(
         "tokenizer": tok.fingerprint(),
         "files": {str(p.relative_to(tmp)): file_sha256(p) for p in files},
     }
-    replaced = None
-    if old is not None:
-        replaced = {k: old.get(k) for k in ("shipped_at", "command", "commit")} | {
-            "fingerprint": (old.get("fingerprint") or {}).get("world_model"),
-            "eval": (old.get("metrics") or {}).get("eval"),
-        }
+    replaced = None if old is None else card_record(old)
+    if replaced is not None and replaced["fingerprint"] == fingerprint["world_model"]:
+        replaced = old.get("replaces")  # shipped again: what it replaced the first time
     extra = {"name": name, "commit": commit or "unknown", "precision_check": check,
              "command": command, "storage": storage, "fingerprint": fingerprint, "note": note,
              "ode_steps_check": ode, "replaces": replaced}  # fmt: skip
