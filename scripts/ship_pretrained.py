@@ -33,7 +33,7 @@ def git_head(path: Path) -> str | None:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("run", metavar="RUN",
-                   help="finished `sampo quickstart` output folder, or with --eval a fine-tune")  # fmt: skip
+                   help="a finished quickstart folder, or a fine-tune (--eval)")  # fmt: skip
     p.add_argument("--name", default="pusht", help="shipped model name (default: pusht)")
     p.add_argument("--source", metavar="DIR", help="checkout that ran the quickstart")
     p.add_argument("--commit", help="commit the run was trained at (default: --source's HEAD)")
