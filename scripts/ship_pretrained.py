@@ -37,10 +37,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--name", default="pusht", help="shipped model name (default: pusht)")
     p.add_argument("--source", metavar="DIR", help="checkout that ran the quickstart")
     p.add_argument("--commit", help="commit the run was trained at (default: --source's HEAD)")
-    p.add_argument(
-        "--command", help="command that trained it (default: sampo quickstart --out RUN; for a "
-        "fine-tune the stages' sampo train --init INIT --out RUN ...)"
-    )
+    p.add_argument("--command", help="command that trained it (default: sampo quickstart "
+                   "--out RUN; a fine-tune's: its stages' sampo train --init ...)")  # fmt: skip
     p.add_argument("--note", help="a remark for the card (e.g. how the preset was changed)")
     p.add_argument("--eval", metavar="DIR", help="RUN is a fine-tune; DIR: its sampo eval")
     p.add_argument("--steer", metavar="JSON", help="benchmarks/steer_from_rest.py's result")
@@ -62,32 +60,13 @@ def main(argv: list[str] | None = None) -> int:
         print(f"ship_pretrained: error: {run}/eval/metrics.json: run not finished", file=sys.stderr)
         return 2
     commit = args.commit or git_head(Path(args.source or Path(__file__).parent))
+    common = dict(name=args.name, dest_root=args.dest, commit=commit, command=args.command,
+                  clips=args.clips, replace=args.replace, note=args.note)  # fmt: skip
     try:
         if args.eval is not None:
-            card = ship_finetune(
-                run,
-                args.eval,
-                args.name,
-                args.data,
-                args.steer,
-                args.dest,
-                commit,
-                args.command,
-                args.clips,
-                args.replace,
-                note=args.note,
-            )
+            card = ship_finetune(run, args.eval, data=args.data, steer=args.steer, **common)
         else:
-            card = ship_run(
-                run,
-                args.name,
-                args.dest,
-                commit,
-                args.command,
-                args.clips,
-                args.replace,
-                note=args.note,
-            )
+            card = ship_run(run, **common)
     except (FileNotFoundError, ValueError) as exc:
         print(f"ship_pretrained: error: {exc}", file=sys.stderr)
         return 2
