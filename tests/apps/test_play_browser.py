@@ -158,9 +158,10 @@ def test_play_in_headless_chromium(session):
 @pytest.mark.slow
 @pytest.mark.xfail(
     strict=True,
-    reason="known: the shipped model (1,515 world-model steps on a busy machine) does not steer "
-    "its imagined agent yet (docs/play.md, issue 11); strict, so a model that does turns this red "
-    "until the marker is removed",
+    reason="known: from this start the shipped model's imagined agent follows the pointer in two "
+    "of the four directions (left, up); to the right and down it fades and reappears on the T "
+    "(docs/play.md, issue 11); strict, so a model that follows turns this red until the marker "
+    "is removed",
 )
 def test_the_imagined_agent_follows_the_pointer(session):
     # the world model follows: its imagined agent went towards the pointer (on average by more
