@@ -6,9 +6,8 @@ chunks, the mismatched chunk from the window half the set away, pairs closer tha
 ``cf_delta_a`` left out) on more windows and for several checkpoints at once, so that a
 candidate replacement and the shipped model are compared on one set of pairs. It collects
 ``--episodes`` episodes from the real gym-pusht simulator with a seed the training data did not
-use, and reports per checkpoint CF Acc, its binomial standard error (over the windows, before the mask leaves some out:
-a slight underestimate), the one-step PSNR and the
-copy-last PSNR.
+use, and reports per checkpoint CF Acc, its binomial standard error (over all windows, before
+the mask leaves some out: a slight underestimate), the one-step PSNR and the copy-last PSNR.
 
     python benchmarks/cf_fresh.py [CHECKPOINT ...] [--episodes 24] [--clips 512] [--out JSON]
 
