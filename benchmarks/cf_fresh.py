@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import os
 import shlex
 import sys
 import tempfile
@@ -34,6 +33,9 @@ from sampo.core.io import atomic_write_json
 from sampo.data.pusht import CollectConfig, collect_pusht
 from sampo.data.store import EpisodeStore
 from sampo.world.checks import WorldEval
+
+sys.path.insert(0, str(Path(__file__).parent))
+from speed_common import load_average, machine  # noqa: E402
 
 RESULTS = Path(__file__).parent / "results"
 HELD_OUT_SEED = 20261216  # the shipped model's test's seed; the quickstart's data is seed 0
@@ -77,9 +79,8 @@ def main(argv: list[str] | None = None) -> dict:
         "settings": {k: getattr(args, k) for k in ("episodes", "steps", "clips", "seed")},
         "models": rows,
         "seconds": round(time.perf_counter() - t0, 1),
-        "machine": {"cpus": os.cpu_count(), "threads": torch.get_num_threads(),
-                    "load_1min": round(os.getloadavg()[0], 2), "torch": torch.__version__},
-    }  # fmt: skip
+        "machine": machine() | {"load_average": load_average()},
+    }
     atomic_write_json(args.out, out)
     return out
 
