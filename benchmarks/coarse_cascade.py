@@ -37,7 +37,6 @@ import torch
 from sampo.control.pretrained import read_dataset_info, resolve_checkpoint
 from sampo.control.real_sim import make_env
 from sampo.control.world_spec import load_world
-from sampo.core.io import atomic_write_json
 from sampo.data.actions import ActionNormalizer
 from sampo.data.pusht_detect import detect
 from sampo.data.store import EpisodeStore
@@ -45,7 +44,7 @@ from sampo.world.persist import model_dir
 from sampo.world.world_model import initial_noise
 
 sys.path.insert(0, str(Path(__file__).parent))
-from speed_common import load_average  # noqa: E402
+from speed_common import load_average, write_result  # noqa: E402
 
 WORLD = 512.0
 
@@ -175,9 +174,7 @@ def main(argv=None) -> dict:
             "load_average": load_average(),
         },  # fmt: skip
     }
-    if args.out:
-        atomic_write_json(args.out, result)
-        print(f"wrote {args.out}")
+    write_result(result, args.out)
     return result
 
 

@@ -24,13 +24,15 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from sampo.core.io import atomic_write_json
 from sampo.data.store import EpisodeStore
 from sampo.engine import checkpoint as ckpt
 from sampo.evaluation.eval_data import EvalData
 from sampo.tokenizer.cache import LatentCache
 from sampo.world import WorldModel
 from sampo.world.train import load_world_config
+
+sys.path.insert(0, str(Path(__file__).parent))
+from speed_common import write_result  # noqa: E402
 
 
 def load_model(path: str) -> WorldModel:
@@ -96,9 +98,7 @@ def main(argv: list[str] | None = None) -> dict:
         "split": args.split,
         "models": rows,
     }
-    if args.out:
-        atomic_write_json(args.out, result)
-        print(f"wrote {args.out}")
+    write_result(result, args.out)
     return result
 
 

@@ -34,8 +34,8 @@ import torch.nn.functional as F
 
 sys.path.insert(0, str(Path(__file__).parent))
 from moving_cells import KEYS, step_stats  # noqa: E402
+from speed_common import write_result  # noqa: E402
 
-from sampo.core.io import atomic_write_json  # noqa: E402
 from sampo.data.store import EpisodeStore  # noqa: E402
 from sampo.evaluation.eval_data import EvalData  # noqa: E402
 from sampo.tokenizer.cache import LatentCache  # noqa: E402
@@ -150,9 +150,7 @@ def main(argv: list[str] | None = None) -> dict:
     for split in ("test", "train"):
         for rec in result[split]:
             print(split, " ".join(f"{k} {v}" for k, v in rec.items()), flush=True)
-    if args.out:
-        atomic_write_json(args.out, result)
-        print(f"wrote {args.out}")
+    write_result(result, args.out)
     return result
 
 

@@ -43,13 +43,15 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from sampo.core.io import atomic_write_json
 from sampo.data.store import EpisodeStore
 from sampo.evaluation.eval_data import EvalData
 from sampo.tokenizer.cache import LatentCache
 from sampo.world import WorldModel
 from sampo.world.persist import apply_inference_overrides
 from sampo.world.world_model import initial_noise
+
+sys.path.insert(0, str(Path(__file__).parent))
+from speed_common import write_result  # noqa: E402
 
 KEYS = ("cos", "gain", "cos_moving", "gain_moving")
 
@@ -152,9 +154,7 @@ def main(argv: list[str] | None = None) -> dict:
         "split": args.split,
         "per_scale": per_scale,
     }
-    if args.out:
-        atomic_write_json(args.out, result)
-        print(f"wrote {args.out}")
+    write_result(result, args.out)
     return result
 
 

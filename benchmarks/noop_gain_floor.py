@@ -30,10 +30,12 @@ import numpy as np
 import torch
 
 from sampo.control.real_sim import clone_state, make_env, physics_step, restore_state
-from sampo.core.io import atomic_write_json
 from sampo.data.pusht_policies import block_centroid
 from sampo.data.store import EpisodeStore
 from sampo.metrics.gain import displacement_gain
+
+sys.path.insert(0, str(Path(__file__).parent))
+from speed_common import write_result  # noqa: E402
 
 
 def _positions(env) -> tuple[np.ndarray, np.ndarray]:
@@ -133,9 +135,7 @@ def main(argv: list[str] | None = None) -> dict:
     for key in ("agent_noop_gain_1", "agent_noop_gain_8", "block_noop_gain_1",
                 "block_noop_gain_8"):  # fmt: skip
         print(f"{key:20s} {result[key]}")
-    if args.out:
-        atomic_write_json(args.out, result)
-        print(f"wrote {args.out}")
+    write_result(result, args.out)
     return result
 
 

@@ -18,6 +18,7 @@ from collections.abc import Callable
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
+from sampo.core.io import atomic_write_json
 from sampo.world import WorldModelConfig
 
 # The configuration of issue 13: 64x64 frames, a 16-channel 8x8 latent, scales 1-2-4-8, width
@@ -171,3 +172,10 @@ def resumable_rows(path, command: str) -> list[dict]:
     if old.get("complete", True) or old.get("command") != command:
         return []
     return list(old.get("results", []))
+
+
+def write_result(result: dict, out) -> None:
+    """Write a benchmark's result JSON atomically to ``out`` (nothing when ``out`` is None)."""
+    if out:
+        atomic_write_json(out, result)
+        print(f"wrote {out}")
