@@ -2,8 +2,9 @@
 measured matmul peak, with random weights.
 
 Two settings, in float32 and bf16, for each inference path (``reference``: ``fast=False``;
-``fast``: the default; ``fused``: bf16 with the GELU in its matmul and fused attention;
-``compiled`` with ``--compile``):
+``fast``: the default; ``unpacked``: the default without scale packing, one scale at a time;
+``fused``: bf16 with the GELU in its matmul and fused attention; ``compiled`` with
+``--compile``):
 
 - video: batch 1, ``--context`` frames encoded by the tokenizer, a ``--horizon`` step rollout,
   decoded to frames (generated frames/s);
@@ -63,6 +64,7 @@ RESULTS = Path(__file__).parent / "results"
 PATHS = {
     "reference": dict(fast=False),
     "fast": dict(fast=True),
+    "unpacked": dict(fast=True, pack=False),  # fast, one scale at a time (scale_packing)
     "fused": dict(fast=True, fused=True),
     "compiled": dict(fast=True, compile=True, fused=True),
 }
@@ -153,7 +155,8 @@ def main(argv: list[str] | None = None) -> dict:
     if tuple(tokenizer.scales) != tuple(cfg.scales):
         raise SystemExit(f"tokenizer scales {tokenizer.scales} != model scales {cfg.scales}")
     flops = model_flops(model, tokenizer, args.context)
-    peaks = {d: [matmul_peak(getattr(torch, d))] for d in ("float32", "bfloat16")}
+    # the peaks of the timed dtypes only: bf16 emulated (no AMX / AVX512-BF16) takes minutes
+    peaks = {d: [matmul_peak(getattr(torch, d))] for d in dtypes}
     label = "issue 13 config" if args.issue13 else (args.model or args.preset)
     print(f"{label}, ode_steps {list(cfg.ode_steps)}, {args.threads} thread(s), "
           f"malloc tuned {malloc}, {flops['per_generated_frame'] / 1e9:.2f} GFLOP per generated "

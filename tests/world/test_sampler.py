@@ -79,7 +79,8 @@ def _gap(a, b) -> float:
 @pytest.mark.parametrize("b,n", [(1, 3), (2, 2)], ids=["shared_context", "batch"])
 def test_bf16_fast_path_is_bit_identical(name, b, n):
     model = _model(**CONFIGS[name])
-    ref, fast = _rollouts(model, "bfloat16", b, n)
+    # one scale at a time: scale packing has its own bounds (tests/world/test_scale_packing.py)
+    ref, fast = _rollouts(model, "bfloat16", b, n, pack=False)
     assert all(torch.equal(x, y) for x, y in zip(_parts(ref), _parts(fast)))
     assert (ref.drift is None) == (not model.cfg.uses_acvf)
     assert float(ref.latents[-1].std()) > 0.05  # not a vacuous (constant) rollout

@@ -34,6 +34,8 @@ import weakref
 import torch
 import torch.nn.functional as F
 
+from sampo.world import ode
+from sampo.world.scale_packing import flow_times, packable, sample_packed
 from sampo.world.velocity_net import VelocityNet
 from sampo.world.world_model import NextFrame, guided_velocity, initial_noise
 
@@ -58,8 +60,10 @@ class FastSampler:
     freezing), one graph per token count and batch; where compiling fails it warns once and
     runs eagerly."""
 
-    def __init__(self, model, dtype: torch.dtype, fused: bool = False, compile: bool = False):
+    def __init__(self, model, dtype: torch.dtype, fused: bool = False, compile: bool = False,
+                 pack: bool = True):  # fmt: skip
         r = model.renderer
+        self.pack = pack  # scale packing where the model allows it (sampo.world.scale_packing)
         self._model, self.renderer, self.dtype = weakref.ref(model), r, dtype
         self.net = VelocityNet(r, dtype, fused and dtype == torch.bfloat16).eval()
         self.compile, self._compiled, self._cpp_ok = compile, None, True
@@ -114,9 +118,10 @@ class FastSampler:
             self._rot[key] = (c, s, perm, p)
         return self._rot[key]
 
-    def velocity(self, x_tau: torch.Tensor, plan, table: dict):
+    def velocity(self, x_tau: torch.Tensor, plan, table: dict, packed=None):
         preps = plan.act.get("blocks") or [None] * len(self.net.blocks)
-        args = (x_tau, plan.context, self.rotation(plan), table, preps, plan.act.get("head"))
+        head = plan.act.get("head")
+        args = (x_tau, plan.context, self.rotation(plan), table, preps, head, packed)
         if self.compile:
             out = self._run_compiled(args)
             if out is not None:
@@ -158,7 +163,10 @@ class FastSampler:
     # ------------------------------------------------------------------ one frame
     def sample_next(self, states, history, action, noise=None, generator=None, steps=None,
                     solver=None) -> NextFrame:  # fmt: skip
-        """:meth:`WorldModel.sample_next` on this path (same arguments, same noise draws)."""
+        """:meth:`WorldModel.sample_next` on this path (same arguments, same noise draws); the
+        scales of a :func:`~sampo.world.scale_packing.packable` model in shared loops."""
+        if self.pack and packable(self.model):
+            return sample_packed(self, states, history, action, noise, generator, steps, solver)
         model, cfg = self.model, self.model.cfg
         b, dev = states[0].shape[0], states[0].device
         out, drift, control = [], [], []
@@ -178,70 +186,50 @@ class FastSampler:
         model = self.model
         steps = steps or model.cfg.ode_steps[scale]
         solver = solver or model.cfg.ode_solver
-        if steps < 1:
-            raise ValueError(f"ODE steps must be >= 1, got {steps}")
-        if solver not in ("euler", "heun"):
-            raise ValueError(f"unknown ODE solver {solver!r} (euler | heun)")
         ctx = model.render_context(coarse, history, scale, fine)
         plan = self.renderer.prepare([ctx], state.unsqueeze(1), action, [scale])
-        dt = 1.0 / steps
-        t1 = torch.tensor([k * dt for k in range(steps)], dtype=torch.float32)
-        taus = t1 if solver == "euler" else torch.stack([t1, t1 + dt], 1).flatten()
+        taus = flow_times(steps, solver)
         table = self.time_table(plan, taus)
         null = model.guidance_plan(ctx, state, action, scale)  # action guidance (off at w = 1)
         null_table = None if null is None else self.time_table(null, taus)
         w = model.cfg.action_guidance
+        rows = iter(range(len(taus)))
 
-        def field(x, i):
+        def field(x, tau):  # ode.solve evaluates at the table's times, in its order
+            i = next(rows)
             v, d, c = self.velocity(x, plan, table[i])
             if null is not None:
                 v = guided_velocity(v, self.velocity(x, null, null_table[i])[0], w)
             return v, d, c
 
-        x, d_acc, c_acc = x0.float(), None, None
-        with torch.autocast(x.device.type, enabled=False):
-            for k in range(steps):
-                if solver == "euler":
-                    v, d, c = field(x, k)
-                    x = x + dt * v.float()
-                    d_acc, c_acc = _acc(d_acc, d, dt), _acc(c_acc, c, dt)
-                    continue
-                v1, d1, c1 = field(x, 2 * k)
-                v2, d2, c2 = field(x + dt * v1.float(), 2 * k + 1)
-                x = x + 0.5 * dt * (v1.float() + v2.float())
-                d_acc = _acc(_acc(d_acc, d1, 0.5 * dt), d2, 0.5 * dt)
-                c_acc = _acc(_acc(c_acc, c1, 0.5 * dt), c2, 0.5 * dt)
-        return x, d_acc, c_acc
-
-
-def _acc(total, part, w):
-    if part is None:
-        return None
-    return part * w if total is None else total + part * w
+        with torch.autocast(x0.device.type, enabled=False):
+            r = ode.solve(field, x0, steps, solver)
+        return r.x1, r.drift, r.control
 
 
 _SAMPLERS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
 def sampler_for(
-    model, dtype: torch.dtype, fused: bool = False, compile: bool = False
+    model, dtype: torch.dtype, fused: bool = False, compile: bool = False, pack: bool = True
 ) -> FastSampler:
     """The model's :class:`FastSampler` for ``dtype``, cached per model (weakly: nothing is
     attached to the model, which stays picklable) and rebuilt when a renderer parameter changed
     since it was built."""
     cache = _SAMPLERS.setdefault(model, {})
-    key = (dtype, fused, compile)
+    key = (dtype, fused, compile, pack)
     sampler = cache.get(key)
     if sampler is None or sampler.key != _key(model):
-        sampler = cache[key] = FastSampler(model, dtype, fused, compile)
+        sampler = cache[key] = FastSampler(model, dtype, fused, compile, pack)
     return sampler
 
 
 def next_frame_fn(model, dtype: torch.dtype, fast: bool = True, fused: bool = False,
-                  compile: bool = False):  # fmt: skip
+                  compile: bool = False, pack: bool = True):  # fmt: skip
     """The ``sample_next`` of one frame that rollouts and steppers call: this path's (held
-    weights in ``dtype``) where ``fast`` and it covers the model (:func:`supports`), else the
-    reference :meth:`WorldModel.sample_next`. Same arguments (no rectification ``guide``)."""
+    weights in ``dtype``; ``pack``: scale packing where the model allows it) where ``fast`` and
+    it covers the model (:func:`supports`), else the reference :meth:`WorldModel.sample_next`.
+    Same arguments (no rectification ``guide``)."""
     if fast and supports(model):
-        return sampler_for(model, dtype, fused=fused, compile=compile).sample_next
+        return sampler_for(model, dtype, fused=fused, compile=compile, pack=pack).sample_next
     return model.sample_next

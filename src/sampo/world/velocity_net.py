@@ -68,17 +68,30 @@ class VelocityNet(nn.Module):
         self.head_acvf = None if r.head_acvf is None else HeldAcvf(r.head_acvf, dtype)
         self.eps_out = r.norm_out.eps
 
-    def forward(self, x_tau, context, rot, table, preps, head_prep):
+    def forward(self, x_tau, context, rot, table, preps, head_prep, packed=None):
         """``(v, v_drift, Delta v_ctrl)`` of one scale, each ``(B, C, H, W)`` float32, as
-        :meth:`FlowRenderer.velocity` (``None`` for the parts a mode lacks)."""
+        :meth:`FlowRenderer.velocity` (``None`` for the parts a mode lacks).
+
+        ``packed = (sizes, seg)``: several scales in one call (:mod:`sampo.world.scale_packing`).
+        ``x_tau`` is then their tokens ``(B, N, C)``, ``sizes`` the token count of each scale
+        and ``seg (N,)`` the scale segment of each token; the table rows are per segment
+        ``(B, n, d)``, attention stays inside each segment, and the outputs are tokens
+        ``(B, N, C)`` float32."""
         cd, st = self.dtype, self.stream
-        b, c, hh, ww = x_tau.shape
-        h = self.x_proj(cast(x_tau.flatten(2).transpose(1, 2).contiguous(), cd))
+        sizes, seg = packed if packed is not None else (None, None)
+
+        def tok(t):  # per-segment modulation -> per token
+            return t if seg is None else t.index_select(1, seg)
+
+        if packed is None:
+            b, c, hh, ww = x_tau.shape
+            x_tau = x_tau.flatten(2).transpose(1, 2).contiguous()
+        h = self.x_proj(cast(x_tau, cd))
         h = h + context if st == torch.float32 else cast(h, st) + cast(context, st)
         for i, blk in enumerate(self.blocks):
-            sh1, sc1, g1, sh2, sc2, g2 = table["blocks"][i]
+            sh1, sc1, g1, sh2, sc2, g2 = (tok(t) for t in table["blocks"][i])
             a = F.layer_norm(h, h.shape[-1:], eps=blk.eps1) * sc1 + sh1
-            h = h + g1 * self._attention(blk, cast(a, cd), rot)
+            h = h + g1 * self._attention(blk, cast(a, cd), rot, sizes)
             a = cast(F.layer_norm(h, h.shape[-1:], eps=blk.eps2) * sc2 + sh2, cd)
             if self.fused:
                 hid = blk.fc1(a, fused_gelu=True)
@@ -88,24 +101,26 @@ class VelocityNet(nn.Module):
             if blk.acvf is not None:
                 r = blk.acvf(h, preps[i], cd)
                 h = h + (r if st == torch.float32 else cast(r, st))
-        shift, scale = table["head"]
+        shift, scale = (tok(t) for t in table["head"])
         a = F.layer_norm(h, h.shape[-1:], eps=self.eps_out) * scale + shift
         drift = self.drift_head(cast(a, cd))
         control = None if self.head_acvf is None else self.head_acvf(h, head_prep, cd)
         v = drift if control is None else drift + control
 
         def as_map(t):
+            if packed is not None:
+                return t.float()
             return t.transpose(1, 2).reshape(b, c, hh, ww).float()
 
         if control is None:
             return as_map(v), None, None
         return as_map(v), as_map(drift), as_map(control)
 
-    def _attention(self, blk: HeldBlock, a: torch.Tensor, rot) -> torch.Tensor:
-        """``SelfAttention`` without cache or segments: rotary q and k in one call, then
-        :func:`sampo.world.layers.attention` (with ``fused``: SDPA where that is faster). A
-        single token attends to itself with weight exactly 1: its output is its value (same
-        bits)."""
+    def _attention(self, blk: HeldBlock, a: torch.Tensor, rot, sizes=None) -> torch.Tensor:
+        """``SelfAttention`` without cache: rotary q and k in one call, then
+        :func:`sampo.world.layers.attention` (with ``fused``: SDPA where that is faster), inside
+        each segment of ``sizes`` where given (as ``SelfAttention``'s ``segments``). A single
+        token attends to itself with weight exactly 1: its output is its value (same bits)."""
         b, n, d = a.shape
         if n == 1:
             return blk.out(blk.v(a))
@@ -116,15 +131,21 @@ class VelocityNet(nn.Module):
             qk = rotate(qk, c[:, None, None], s[:, None, None], perm, pairs)
         q, k = qk.permute(2, 0, 3, 1, 4)
         v = qkv[:, :, 2].transpose(1, 2)
+        if sizes is None or len(sizes) == 1:
+            y = self._core(q, k, v)
+        else:
+            parts = zip(q.split(sizes, 2), k.split(sizes, 2), v.split(sizes, 2))
+            y = torch.cat([vs if m == 1 else self._core(qs, ks, vs)
+                           for (qs, ks, vs), m in zip(parts, sizes)], 2)  # fmt: skip
+        return blk.out(y.transpose(1, 2).reshape(b, n, d))
+
+    def _core(self, q, k, v):
         # eager: the fused kernel where it is the faster one on CPU; compiled: the two matmuls
         # with softmax and casts fused between them by inductor are faster still
+        b, n = q.shape[0], q.shape[2]
         if self.fused and (n >= 32 or b == 1) and not torch.compiler.is_compiling():
-            y = F.scaled_dot_product_attention(q, k, v)
-        else:
-            y = attention(
-                q, k, v
-            )  # the reference's: two matmuls on CPU, the fused kernel elsewhere
-        return blk.out(y.transpose(1, 2).reshape(b, n, d))
+            return F.scaled_dot_product_attention(q, k, v)
+        return attention(q, k, v)  # the reference's: two matmuls on CPU, the fused kernel elsewhere
 
 
 def cast(x: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:

@@ -78,6 +78,7 @@ def rollout(
     fast: bool = True,  # SAMPO++'s flow-renderer inference path (sampo.world.sampler); unused
     compile: bool = False,  # unused here
     fused: bool = False,  # unused here
+    pack: bool = True,  # SAMPO++'s scale packing (sampo.world.scale_packing); unused here
     progress: bool = False,
 ) -> RolloutOutput:
     """``sampo.world.rollout.rollout`` for :class:`SampoModel` (same arguments and output)."""
