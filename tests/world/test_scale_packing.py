@@ -5,6 +5,8 @@ bf16), with fewer renderer calls; it stays off where a scale reads the coarser o
 
 from __future__ import annotations
 
+import warnings
+
 import pytest
 import torch
 
@@ -30,11 +32,11 @@ def _model(**overrides):
     return perturb(tiny_model(seed=2, **overrides), std=0.2, seed=3).eval()
 
 
-def _rollout(model, dtype, pack, b=1, n=3):
+def _rollout(model, dtype, pack=True, b=1, n=3, **kw):
     ctx = pyramid(b, TC, model.cfg.latent_channels, seed=5, scales=model.cfg.scales)
     return model.rollout(
         ctx, actions(n, HORIZON, seed=6), context_actions=actions(b, TC - 1, seed=7), seed=11,
-        dtype=dtype, return_velocities=True, pack=pack,
+        dtype=dtype, return_velocities=True, pack=pack, **kw,
     )  # fmt: skip
 
 
@@ -102,3 +104,22 @@ def test_packed_sampler_is_cached_apart():
     s2 = sampler_for(model, torch.float32, pack=False)
     assert s1 is not s2 and s1.pack and not s2.pack
     assert sampler_for(model, torch.float32) is s1
+
+
+def test_packed_fused_path_matches_to_bf16_rounding():
+    model = _model(**CONFIGS["acvf"])
+    one, fused = _rollout(model, "bfloat16", False), _rollout(model, "bfloat16", fused=True)
+    gap, top = _gap(one, fused)
+    assert gap < 0.05 * top, (gap, top)
+
+
+@pytest.mark.slow
+def test_packed_compiled_path_matches_to_float32_rounding():
+    pytest.importorskip("torch._inductor")
+    model = _model(scales=[1, 2], ode_steps=[2, 2], planner_grid=2, coarse_condition="none")
+    one = _rollout(model, "float32", False)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", UserWarning)  # a failed compile warns and runs eagerly
+        comp = _rollout(model, "float32", compile=True)
+    gap, _ = _gap(one, comp)
+    assert gap < 1e-4, gap

@@ -149,24 +149,25 @@ def rollout(
 ) -> RolloutOutput:
     """Algorithm 2.
 
-        ``context``: frames ``uint8 (B, Tc, H, W, 3)`` with ``tokenizer``, or the latent pyramid
-        ``[(B, Tc, C, H_s, W_s)]``. ``actions``: centred plan ``ā (N, H, A)``; with B == 1 and N > 1
-        the context is shared by the N candidates (``shared_noise`` also shares the sampling noise:
-        common random numbers for ranking). ``context_actions`` ``(B, Tc-1, A)``: the actions between
-        context frames (required when Tc > 1 and the model is action-conditioned). Action-free
-        models take ``actions=None`` and ``horizon``. ``seed`` / ``generator`` make the noise
-        reproducible. ``incremental=False`` recomputes the planner over the whole history at every
-        step (a check of the cache). ``fast`` (default) samples each frame on the restructured path of
-        :mod:`sampo.world.sampler` (held, prepacked weights; flow-time tables), which computes the
-        same numbers (bit-identical in bf16, to float32 rounding in float32); ``fast=False`` runs
-        the reference :meth:`WorldModel.sample_next`. On the fast path, ``compile`` runs the
-        renderer's velocity network through ``torch.compile`` (one compilation per scale and batch
-        size, so it pays off over many rollouts) and ``fused`` (bf16) fuses the MLP's GELU into its
-        matmul, uses the fused attention kernel and decodes in the inference dtype; both agree with
-        the reference to bf16 rounding, not bit for bit. ``pack`` (default) integrates the scales of a
+    ``context``: frames ``uint8 (B, Tc, H, W, 3)`` with ``tokenizer``, or the latent pyramid
+    ``[(B, Tc, C, H_s, W_s)]``. ``actions``: centred plan ``ā (N, H, A)``; with B == 1 and N > 1
+    the context is shared by the N candidates (``shared_noise`` also shares the sampling noise:
+    common random numbers for ranking). ``context_actions`` ``(B, Tc-1, A)``: the actions between
+    context frames (required when Tc > 1 and the model is action-conditioned). Action-free
+    models take ``actions=None`` and ``horizon``. ``seed`` / ``generator`` make the noise
+    reproducible. ``incremental=False`` recomputes the planner over the whole history at every
+    step (a check of the cache). ``fast`` (default) samples each frame on the restructured path of
+    :mod:`sampo.world.sampler` (held, prepacked weights; flow-time tables), which computes the
+    same numbers (bit-identical in bf16, to float32 rounding in float32); ``fast=False`` runs
+    the reference :meth:`WorldModel.sample_next`. ``pack`` (default) integrates the scales of a
     frame in shared loops where none reads another (``coarse_condition = "none"``,
-    :mod:`sampo.world.scale_packing`). The tokenizer needs
-        ``encode(uint8 (N, H, W, 3)) -> f0`` and ``decode(f0 (N, C, h, w)) -> (N, 3, H, W)``.
+    :mod:`sampo.world.scale_packing`): to float32 rounding in float32, to bf16 rounding in bf16
+    (the matmuls see other row counts), not bit for bit. On the fast path, ``compile`` runs the
+    renderer's velocity network through ``torch.compile`` (one compilation per scale and batch
+    size, so it pays off over many rollouts) and ``fused`` (bf16) fuses the MLP's GELU into its
+    matmul, uses the fused attention kernel and decodes in the inference dtype; both agree with
+    the reference to bf16 rounding, not bit for bit. The tokenizer needs
+    ``encode(uint8 (N, H, W, 3)) -> f0`` and ``decode(f0 (N, C, h, w)) -> (N, 3, H, W)``.
     """
     cfg = model.cfg
     was_training = model.training

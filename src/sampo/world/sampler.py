@@ -23,7 +23,10 @@ same bits for any number of rows); with float32, MKL picks other kernels for a h
 pass less, one rounding less) and uses ``scaled_dot_product_attention`` where that kernel is the
 faster one on CPU (it keeps scores and weights in float32): close to, not bit-identical with, the
 reference.
-The crossattn baseline falls back to the reference path (:func:`supports`).
+The crossattn baseline falls back to the reference path (:func:`supports`). Where no scale reads
+another (``coarse_condition = "none"``) the scales of a frame are integrated together
+(:mod:`sampo.world.scale_packing`, ``pack=True`` by default): to float32 / bf16 rounding of the
+one-scale-at-a-time path, not bit for bit.
 """
 
 from __future__ import annotations
