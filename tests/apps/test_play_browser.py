@@ -159,9 +159,10 @@ def test_play_in_headless_chromium(session):
 @pytest.mark.xfail(
     strict=True,
     reason="known: from this start the shipped model's imagined agent follows the pointer in two "
-    "of the four directions (left, up); to the right and down it fades and reappears on the T "
-    "(docs/play.md, issue 11); strict, so a model that follows turns this red until the marker "
-    "is removed",
+    "of the four directions (left, up); to the right and down it fades and reappears elsewhere "
+    "(docs/play.md, issue 11), though from the 16 reset starts of benchmarks/steer_from_rest.py "
+    "it moves towards the target in 86 % of pairs; strict, so a model that follows here turns "
+    "this red until the marker is removed",
 )
 def test_the_imagined_agent_follows_the_pointer(session):
     # the world model follows: its imagined agent went towards the pointer (on average by more
