@@ -125,7 +125,13 @@ def render_card(card: dict[str, Any]) -> str:
         f"- command: `{card['command']}`",
         f"- commit: `{card['commit']}`; sampo {card['sampo_version']}, "
         f"torch {card['torch_version']}",
-        f"- preset: `{card.get('preset')}`; shipped {card['shipped_at']}"
+        f"- preset: `{card.get('preset')}`"
+        + (
+            " (the base model's; each fine-tuning stage's preset is in its command)"
+            if card.get("finetune")
+            else ""
+        )  # fmt: skip
+        + f"; shipped {card['shipped_at']}"
         + (f"\n- note: {card['note']}" if card.get("note") else ""),
         f"- data: {data['source']}, {data['episodes']} episodes / {data['frames']} frames "
         f"({', '.join(f'{k} {v}' for k, v in data['splits'].items())}), collection seed "
