@@ -29,13 +29,12 @@ import torch
 
 from sampo.control.pretrained import resolve_checkpoint
 from sampo.control.world_spec import load_world
-from sampo.core.io import atomic_write_json
 from sampo.data.pusht import CollectConfig, collect_pusht
 from sampo.data.store import EpisodeStore
 from sampo.world.checks import WorldEval
 
 sys.path.insert(0, str(Path(__file__).parent))
-from speed_common import load_average, machine  # noqa: E402
+from speed_common import load_average, machine, write_result  # noqa: E402
 
 RESULTS = Path(__file__).parent / "results"
 HELD_OUT_SEED = 20261216  # the shipped model's test's seed; the quickstart's data is seed 0
@@ -81,7 +80,7 @@ def main(argv: list[str] | None = None) -> dict:
         "seconds": round(time.perf_counter() - t0, 1),
         "machine": machine() | {"load_average": load_average()},
     }
-    atomic_write_json(args.out, out)
+    write_result(out, args.out)
     return out
 
 

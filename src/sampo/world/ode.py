@@ -34,14 +34,27 @@ def _acc(total: torch.Tensor | None, part: torch.Tensor | None, w: float) -> tor
     return part * w if total is None else total + part * w
 
 
-def solve(
-    velocity_fn: VelocityFn, x0: torch.Tensor, steps: int, solver: str = "euler"
-) -> ODEResult:
-    """Integrate from ``x0`` (noise, tau = 0) to tau = 1 in ``steps`` uniform steps."""
+def _check(steps: int, solver: str) -> None:
     if steps < 1:
         raise ValueError(f"ODE steps must be >= 1, got {steps}")
     if solver not in ("euler", "heun"):
         raise ValueError(f"unknown ODE solver {solver!r} (euler | heun)")
+
+
+def flow_times(steps: int, solver: str = "euler") -> torch.Tensor:
+    """The flow times at which :func:`solve` evaluates the velocity, in its order: ``k dt``
+    (Euler), ``k dt, (k + 1) dt`` per step (Heun); for callers that precompute per-time inputs."""
+    _check(steps, solver)
+    dt = 1.0 / steps
+    t1 = torch.tensor([k * dt for k in range(steps)], dtype=torch.float32)
+    return t1 if solver == "euler" else torch.stack([t1, t1 + dt], 1).flatten()
+
+
+def solve(
+    velocity_fn: VelocityFn, x0: torch.Tensor, steps: int, solver: str = "euler"
+) -> ODEResult:
+    """Integrate from ``x0`` (noise, tau = 0) to tau = 1 in ``steps`` uniform steps."""
+    _check(steps, solver)
     x = x0.float()
     b, dt = x.shape[0], 1.0 / steps
     drift = control = None

@@ -38,7 +38,7 @@ import torch
 import torch.nn.functional as F
 
 from sampo.world import ode
-from sampo.world.scale_packing import flow_times, packable, sample_packed
+from sampo.world.scale_packing import packable, sample_packed
 from sampo.world.velocity_net import VelocityNet
 from sampo.world.world_model import NextFrame, guided_velocity, initial_noise
 
@@ -191,7 +191,7 @@ class FastSampler:
         solver = solver or model.cfg.ode_solver
         ctx = model.render_context(coarse, history, scale, fine)
         plan = self.renderer.prepare([ctx], state.unsqueeze(1), action, [scale])
-        taus = flow_times(steps, solver)
+        taus = ode.flow_times(steps, solver)
         table = self.time_table(plan, taus)
         null = model.guidance_plan(ctx, state, action, scale)  # action guidance (off at w = 1)
         null_table = None if null is None else self.time_table(null, taus)

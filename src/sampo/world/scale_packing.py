@@ -24,17 +24,14 @@ from __future__ import annotations
 import torch
 
 from sampo.world import ode
+from sampo.world.renderer import FlowRenderer
 from sampo.world.world_model import NextFrame, initial_noise
 
 
 def packable(model) -> bool:
-    """True where the scales of one frame are independent and this path covers the model."""
-    cfg = model.cfg
-    return (
-        cfg.coarse_condition == "none"
-        and cfg.action_guidance == 1.0
-        and model.renderer.mode != "crossattn"
-    )
+    """True where the scales of one frame are independent (for a model the fast path covers,
+    :func:`sampo.world.sampler.supports`)."""
+    return model.cfg.coarse_condition == "none" and model.cfg.action_guidance == 1.0
 
 
 def step_groups(steps: list[int]) -> list[list[int]]:
@@ -65,25 +62,20 @@ def sample_packed(sampler, states, history, action, noise=None, generator=None, 
         plan = sampler.renderer.prepare(ctxs, st, action, group)
         x = torch.cat([x0[s].float().flatten(2).transpose(1, 2) for s in group], 1)
         x, d, c = _solve(sampler, x, plan, per[group[0]], solver)
-        for s, xs, ds, cs, shape in zip(group, *_split(x, d, c, plan), plan.shapes):
-            out[s] = model.from_flow(xs.transpose(1, 2).reshape(shape), history[s])
-            drift[s] = None if ds is None else ds.transpose(1, 2).reshape(shape)
-            control[s] = None if cs is None else cs.transpose(1, 2).reshape(shape)
+        maps = FlowRenderer._to_maps  # tokens (B, N, C) -> each scale's (B, C, H_s, W_s)
+        for s, xs in zip(group, maps(x, plan)):
+            out[s] = model.from_flow(xs, history[s])
+        if d is not None:
+            for s, ds, cs in zip(group, maps(d, plan), maps(c, plan)):
+                drift[s], control[s] = ds, cs
     has = drift[0] is not None
     return NextFrame(out, drift if has else None, control if has else None)
-
-
-def _split(x, d, c, plan):
-    def parts(t):
-        return [None] * len(plan.sizes) if t is None else list(t.split(plan.sizes, 1))
-
-    return parts(x), parts(d), parts(c)
 
 
 def _solve(sampler, x, plan, steps: int, solver: str):
     """``ode.solve`` on the packed tokens ``x (B, N, C)`` with the time table (as
     ``FastSampler._solve``)."""
-    table = sampler.time_table(plan, flow_times(steps, solver))
+    table = sampler.time_table(plan, ode.flow_times(steps, solver))
     packed = (tuple(plan.sizes), plan.seg)
     rows = iter(table)
 
@@ -93,15 +85,3 @@ def _solve(sampler, x, plan, steps: int, solver: str):
     with torch.autocast(x.device.type, enabled=False):
         r = ode.solve(field, x, steps, solver)
     return r.x1, r.drift, r.control
-
-
-def flow_times(steps: int, solver: str) -> torch.Tensor:
-    """The flow times at which ``ode.solve`` evaluates the velocity, in its order: ``k dt``
-    (Euler), ``k dt, (k + 1) dt`` per step (Heun)."""
-    if steps < 1:
-        raise ValueError(f"ODE steps must be >= 1, got {steps}")
-    if solver not in ("euler", "heun"):
-        raise ValueError(f"unknown ODE solver {solver!r} (euler | heun)")
-    dt = 1.0 / steps
-    t1 = torch.tensor([k * dt for k in range(steps)], dtype=torch.float32)
-    return t1 if solver == "euler" else torch.stack([t1, t1 + dt], 1).flatten()
