@@ -8,6 +8,9 @@ world units beside the agent in each of ``--directions`` directions, and the ses
 ``a_t = clip(target - agent_t)`` from its own position, and the world model imagines the same
 actions from the same two context frames (so an error of the model cannot feed back into the
 actions, as it does in the page, where the agent's position is read from the imagined frame).
+With ``--loop page`` the actions are the page's instead: ``a_t = clip(target - agent_t)`` with
+``agent_t`` read from the imagined frame (:meth:`PlaySession.step`), the real simulator driven by
+the same actions; the browser test's closed loop, without the browser.
 Per start and direction the agent's displacement along the direction is read by the colour
 finder (:mod:`sampo.data.pusht_detect`) on the imagined and on the real frames.
 
@@ -51,10 +54,12 @@ def agent(frame: np.ndarray) -> np.ndarray:
     return np.asarray(detect(frame).agent, dtype=np.float64)
 
 
-def steer(session: PlaySession, seed: int, d: np.ndarray, offset: float, frames: int) -> dict:
+def steer(session: PlaySession, seed: int, d: np.ndarray, offset: float, frames: int,
+          loop: str = "real") -> dict:  # fmt: skip
     """Reset from ``seed``; the real simulator steers its agent to a point ``offset`` units along
     ``d`` (the PD target held there: ``a_t = clip(target - agent_t)`` from the real agent's
-    position), and the world model imagines the same actions from the same context."""
+    position, or with ``loop="page"`` from the imagined agent's), and the world model imagines
+    the same actions from the same context."""
     r = session.reset(seed)
     im0, re0 = agent(r.imagined), agent(r.real)
     u = session.sim.unwrapped
@@ -62,6 +67,10 @@ def steer(session: PlaySession, seed: int, d: np.ndarray, offset: float, frames:
     lo, hi = (np.asarray(x, np.float64) for x in (session.world.meta.action_low,
                                                   session.world.meta.action_high))  # fmt: skip
     for _ in range(frames):
+        if loop == "page":
+            r = session.step(target=target)
+            imagined_frame, real_frame = r.imagined, r.real
+            continue
         a = np.clip(target - np.asarray(u.agent.position, np.float64), lo, hi)
         imagined_frame, *_ = session.env.step(a.astype(np.float32))
         real_frame = session.real_step(a)
@@ -123,6 +132,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--frames", type=int, default=6, help="frames run towards each target")
     ap.add_argument("--ode-steps", type=int, nargs="+", default=None,
                     help="per scale (default: the play setting, else the model's)")  # fmt: skip
+    ap.add_argument("--loop", choices=("real", "page"), default="real",
+                    help="whose agent position the actions steer from (see above)")  # fmt: skip
     ap.add_argument("--threads", type=int, default=None)
     ap.add_argument("--out", type=Path, default=RESULTS / "steer_from_rest.json")
     args = ap.parse_intermixed_args(argv)
@@ -144,7 +155,7 @@ def main(argv=None) -> dict:
         for k in range(args.directions):
             ang = 2 * np.pi * k / args.directions
             d = np.array([np.cos(ang), np.sin(ang)])
-            rows.append(steer(session, seed, d, args.offset, args.frames))
+            rows.append(steer(session, seed, d, args.offset, args.frames, args.loop))
     session.close()
     out = {
         "benchmark": "steer_from_rest",
@@ -153,7 +164,9 @@ def main(argv=None) -> dict:
         "checkpoint": str(args.checkpoint or "pretrained:pusht"),
         "ode_steps": list(world.ode_steps) or list(world.model.cfg.ode_steps),
         "inference": list(args.inference),
-        "settings": {k: getattr(args, k) for k in ("starts", "directions", "offset", "frames")},
+        "settings": {
+            k: getattr(args, k) for k in ("starts", "directions", "offset", "frames", "loop")
+        },
         "summary": summarise(rows),
         "rows": rows,
         "seconds": round(time.perf_counter() - t0, 1),

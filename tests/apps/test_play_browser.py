@@ -157,12 +157,14 @@ def test_play_in_headless_chromium(session):
 
 @pytest.mark.slow
 @pytest.mark.xfail(
-    strict=True,
-    reason="known: from this start the shipped model's imagined agent follows the pointer in two "
-    "of the four directions (left, up); to the right and down it fades and reappears elsewhere "
-    "(docs/play.md, issue 11), though from the 16 reset starts of benchmarks/steer_from_rest.py "
-    "it moves towards the target in 86 % of pairs; strict, so a model that follows here turns "
-    "this red until the marker is removed",
+    strict=False,
+    reason="known: from this start the shipped model (stage 3, 2026-12-22) passes in 4 of 7 runs "
+    "of this test (left and up always followed; to the right the finder reads the agent 117 "
+    "units the wrong way or loses it, and in 3 runs it is lost going down: the page's timing "
+    "decides); "
+    "benchmarks/steer_from_rest.py --loop page, the same closed loop without the browser, finds "
+    "it lost to the right and down from this start and going towards the target in 73 % of 64 "
+    "pairs (docs/play.md); not strict while it passes only in some runs",
 )
 def test_the_imagined_agent_follows_the_pointer(session):
     # the world model follows: its imagined agent went towards the pointer (on average by more
