@@ -67,13 +67,13 @@ def steer(session: PlaySession, seed: int, d: np.ndarray, offset: float, frames:
     lo, hi = (np.asarray(x, np.float64) for x in (session.world.meta.action_low,
                                                   session.world.meta.action_high))  # fmt: skip
     for _ in range(frames):
-        if loop == "page":
+        if loop == "page":  # the action from the imagined agent (PlaySession.action_for)
             r = session.step(target=target)
             imagined_frame, real_frame = r.imagined, r.real
-            continue
-        a = np.clip(target - np.asarray(u.agent.position, np.float64), lo, hi)
-        imagined_frame, *_ = session.env.step(a.astype(np.float32))
-        real_frame = session.real_step(a)
+        else:
+            a = np.clip(target - np.asarray(u.agent.position, np.float64), lo, hi)
+            imagined_frame, *_ = session.env.step(a.astype(np.float32))
+            real_frame = session.real_step(a)
     im1, re1 = agent(imagined_frame), agent(real_frame)
     imagined = float((im1 - im0) @ d) if np.isfinite(im1).all() and np.isfinite(im0).all() else None
     real = float((re1 - re0) @ d) if np.isfinite(re1).all() and np.isfinite(re0).all() else None

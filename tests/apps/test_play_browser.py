@@ -159,9 +159,9 @@ def test_play_in_headless_chromium(session):
 @pytest.mark.xfail(
     strict=False,
     reason="known: from this start the shipped model (stage 3, 2026-12-22) passes in 4 of 7 runs "
-    "of this test (left and up always followed; to the right the finder reads the agent 117 "
-    "units the wrong way or loses it, and in 3 runs it is lost going down: the page's timing "
-    "decides); "
+    "of this test (in the 6 that printed their moves: left and up always followed; down lost in "
+    "2; to the right the finder read the agent 117 units the wrong way in 4 and lost it in 1: "
+    "the page's timing decides); "
     "benchmarks/steer_from_rest.py --loop page, the same closed loop without the browser, finds "
     "it lost to the right and down from this start and going towards the target in 73 % of 64 "
     "pairs (docs/play.md); not strict while it passes only in some runs",

@@ -56,13 +56,13 @@ def sample_packed(sampler, states, history, action, noise=None, generator=None, 
     x0 = [initial_noise(cfg, s, b, dev, noise, generator) for s in range(n_s)]
     fine = history[-1][:, -1]  # z_t^S (coarse_fine_context)
     out, drift, control = [None] * n_s, [None] * n_s, [None] * n_s
+    maps = FlowRenderer._to_maps  # tokens (B, N, C) -> each scale's (B, C, H_s, W_s)
     for group in step_groups(per):
         ctxs = [model.render_context([], history[s], s, fine) for s in group]
         st = torch.stack([states[s] for s in group], 1)  # (B, n, D)
         plan = sampler.renderer.prepare(ctxs, st, action, group)
         x = torch.cat([x0[s].float().flatten(2).transpose(1, 2) for s in group], 1)
         x, d, c = _solve(sampler, x, plan, per[group[0]], solver)
-        maps = FlowRenderer._to_maps  # tokens (B, N, C) -> each scale's (B, C, H_s, W_s)
         for s, xs in zip(group, maps(x, plan)):
             out[s] = model.from_flow(xs, history[s])
         if d is not None:
