@@ -2,10 +2,11 @@
 Chromium (Debian's ``chromium``, which scripts/test.sh installs when missing) through
 Playwright pointed at that executable (no browser download).
 
-From the same reset (seed 0), the pointer is put beside the agent in each of four directions;
-after a few frames the agent (located by sampo.data.pusht_detect) must have gone towards it: in
-the real simulator driven by the same actions (the page, the server, the action mapping), and in
-the imagined frames (the world model follows). The page must show a frame rate and a latency.
+From the same reset (seed 0, the page paused), the pointer is put beside the agent in each of
+four directions, in one event that resumes the page; after six frames the agent (located by
+sampo.data.pusht_detect) must have gone towards it: in the real simulator driven by the same
+actions (the page, the server, the action mapping), and in the imagined frames (the world model
+follows). The page must show a frame rate and a latency.
 The screenshot of the page goes to tests/artifacts/play.png (and $OUT/play.png when OUT is
 set)."""
 
@@ -88,23 +89,27 @@ FRAMES = 6  # frames imagined after each pointer move
 
 
 def steer(page, box, world: float, direction) -> dict:
-    """Reset (seed 0), point ``OFFSET`` beside the agent along ``direction``, wait ``FRAMES``
-    frames; the agent's displacement along it in the imagined and the real frames."""
+    """Pause the page and reset it (seed 0): the reset frame is step 0 and nothing runs after
+    it; read the agent there. Then one pointer event ``OFFSET`` beside the agent along
+    ``direction``, which resumes the page: every frame from step 1 on is computed towards that
+    one target, so what the frame of step ``FRAMES`` shows does not depend on the page's timing.
+    The agent's displacement along ``direction`` in the imagined and the real frames."""
     n0 = page.evaluate("window.sampoPlay.count")
-    page.evaluate("window.sampoPlay.reset(0)")
-    page.wait_for_function(f"window.sampoPlay.count > {n0} && window.sampoPlay.step <= 1",
+    page.evaluate("window.sampoPlay.pause(); window.sampoPlay.reset(0)")
+    page.wait_for_function(f"window.sampoPlay.count > {n0} && window.sampoPlay.step === 0",
                            timeout=120_000)  # fmt: skip
+    page.evaluate("window.sampoPlay.history = []")  # paused: nothing arrives until the move
     im0 = agent_in(page.evaluate("window.sampoPlay.lastFrame"))
     re0 = agent_in(page.evaluate("window.sampoPlay.lastReal"))
     assert np.isfinite(im0).all() and np.isfinite(re0).all(), "no agent in the reset frames"
     d = np.asarray(direction)
     target = np.clip(im0 + OFFSET * d, 0.0, world)
-    n1 = page.evaluate("window.sampoPlay.count")
     page.mouse.move(box["x"] + target[0] / world * box["width"],
-                    box["y"] + target[1] / world * box["height"], steps=3)  # fmt: skip
-    page.wait_for_function(f"window.sampoPlay.count >= {n1 + FRAMES}", timeout=180_000)
-    im1 = agent_in(page.evaluate("window.sampoPlay.lastFrame"))
-    re1 = agent_in(page.evaluate("window.sampoPlay.lastReal"))
+                    box["y"] + target[1] / world * box["height"])  # fmt: skip
+    at = f"window.sampoPlay.history.find((h) => h.step === {FRAMES})"
+    page.wait_for_function(f"{at} !== undefined", timeout=180_000)
+    shown = page.evaluate(at)
+    im1, re1 = agent_in(shown["imagined"]), agent_in(shown["real"])
     return {"direction": direction, "imagined": float((im1 - im0) @ d) if np.isfinite(im1).all()
             else None, "real": float((re1 - re0) @ d)}  # fmt: skip
 
@@ -148,27 +153,20 @@ def test_play_in_headless_chromium(session):
     assert not np.array_equal(frame_of(session["first"]), frame_of(session["last"]))
     # pointer -> action -> frames, end to end: the real simulator, driven by the same actions,
     # went towards the pointer (by 30 world units on average), in at least three of the four
-    # directions: the T block can stand in the way of one (measured: 3.6 units to the right in
-    # one run, 55.9 in another, with the frames' timing deciding where the block was hit; in a
-    # third the agent was hidden under the block, so the finder lost it: nan)
+    # directions: from other starts the T block can stand in the way of one, or hide the agent
+    # from the finder (nan); from seed 0 it went 106, 63, 124 and 76 units (right, left, down,
+    # up; the actions come from the imagined agent, so the real one overshoots the pointer)
     real = [m["real"] for m in session["moves"] if np.isfinite(m["real"])]
     assert sum(r > 5.0 for r in real) >= 3 and np.mean(real) > 30.0, session["moves"]
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=False,
-    reason="known: from this start the shipped model (stage 3, 2026-12-22) passes in 4 of 7 runs "
-    "of this test (in the 6 that printed their moves: left and up always followed; down lost in "
-    "2; to the right the finder read the agent 117 units the wrong way in 4 and lost it in 1: "
-    "the page's timing decides); "
-    "benchmarks/steer_from_rest.py --loop page, the same closed loop without the browser, finds "
-    "it lost to the right and down from this start and going towards the target in 73 % of 64 "
-    "pairs (docs/play.md); not strict while it passes only in some runs",
-)
 def test_the_imagined_agent_follows_the_pointer(session):
     # the world model follows: its imagined agent went towards the pointer (on average by more
-    # than a pixel, 8 world units, and in at least three of the four directions)
+    # than a pixel, 8 world units, and in at least three of the four directions). The run is
+    # deterministic (one pointer event from a paused reset); the shipped model of 2026-12-22
+    # goes left, up and down (82, 75, 74 units) and loses the agent to the right, near the wall
+    # (benchmarks/steer_from_rest.py --loop page measures it over 64 start-direction pairs)
     moves = session["moves"]
     imagined = [m["imagined"] for m in moves]
     toward = [x for x in imagined if x is not None and x > 0]
