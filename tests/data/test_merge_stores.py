@@ -37,6 +37,9 @@ def test_merge_keeps_the_first_split_and_puts_the_rest_in_train(tmp_path):
     for i, (src, j) in enumerate([(sa, 0), (sa, 1), (sa, 2), (sb, 0), (sb, 1)]):
         np.testing.assert_array_equal(m.episode(i).frames, src.episode(j).frames)
         np.testing.assert_array_equal(m.episode(i).actions, src.episode(j).actions)
+    acts = np.concatenate([s.episode(i).actions for s in (sa, sb) for i in s.indices])
+    np.testing.assert_allclose(m.meta.action_mean, acts.mean(0), rtol=1e-6)  # over all episodes
+    np.testing.assert_allclose(m.meta.action_std, acts.std(0), rtol=1e-6)
     assert script().main([str(tmp_path / "m"), str(a), str(b)]) == 0  # rerun: the same store
     assert EpisodeStore.open(tmp_path / "m").meta.splits == m.meta.splits
 
