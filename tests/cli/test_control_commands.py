@@ -56,6 +56,14 @@ def test_simulate_writes_the_ranking_of_real_and_imagined_runs(pusht, capsys, mo
     assert r["heads"] == {"reward": True, "success": True, "proprio": True}
     assert (out / "ranking.md").read_text().count("| hold |") == 1
     assert (out / "ranking_scatter.png").stat().st_size > 1000
+    # the ranking by horizon: k = 4 (the run's steps) is the final-coverage ranking's figures
+    hz = r["by_horizon"]
+    assert [h["steps"] for h in hz] == [4]
+    assert hz[-1]["mean_abs_delta"] == pytest.approx(r["mean_abs_delta"], abs=1e-3)
+    assert (out / "ranking_horizon.png").stat().st_size > 1000
+    iv = r["spearman_interval"]  # null bounds where every draw ties (possible on 4 steps)
+    assert iv["level"] == 0.9 and (iv["low"] is None or -1 <= iv["low"] <= iv["high"] <= 1)
+    assert "| k | Spearman" in (out / "ranking.md").read_text()
     # hold leaves the scene as it is: its real final coverage is gym-pusht's initial coverage
     env = make_env(64)
     for i, fc in enumerate(r["policies"]["hold"]["real"]["per_episode_final_coverage"]):

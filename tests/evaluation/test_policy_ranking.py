@@ -53,6 +53,10 @@ def test_hold_sends_no_op_commands_inside_the_model(store, tmp_path, monkeypatch
     assert all(r.frames.shape == (7, 64, 64, 3) for r in imag)
     for r in imag:
         assert 0.0 <= r.final_coverage <= 0.95
+        # the coverage trace: one value per step, its last the final coverage
+        assert len(r.coverage) == 5 and r.coverage[-1] == pytest.approx(r.final_coverage)
+    for r in real:
+        assert len(r.coverage) == r.steps and r.coverage[-1] == pytest.approx(r.final_coverage)
 
 
 def test_detector_score_reads_the_coverage_of_the_last_imagined_frame(store, tmp_path):

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 
 from sampo.metrics.ranking import average_ranks, kendall, ranking_agreement, spearman
@@ -40,3 +41,21 @@ def test_agreement_deltas_and_bad_inputs():
         spearman([1], [1])
     with pytest.raises(ValueError, match="names"):
         ranking_agreement(["a"], [1, 2], [1, 2])
+
+
+def test_spearman_interval_is_tight_when_episodes_agree_and_wide_when_they_do_not():
+    from sampo.metrics.ranking import spearman_interval
+
+    rng = np.random.default_rng(0)
+    real = np.array([[0.1], [0.3], [0.5], [0.7]]) + rng.normal(0, 0.01, (4, 10))
+    # a simulator that reproduces every episode (up to small noise): rho 1 in every draw
+    same = spearman_interval(real, real + rng.normal(0, 0.001, (4, 10)), draws=300)
+    assert same["low"] == pytest.approx(1.0) and same["high"] == pytest.approx(1.0)
+    # imagined scores unrelated to the policies (pure noise): a wide interval
+    noise = spearman_interval(real, rng.uniform(0, 1, (4, 10)), draws=300)
+    assert noise["high"] - noise["low"] >= 0.8 and noise["undefined"] == 0
+    # every real score tied: rho undefined in every draw
+    tied = spearman_interval(np.zeros((3, 5)), rng.uniform(0, 1, (3, 5)), draws=50)
+    assert tied["undefined"] == 50 and math.isnan(tied["low"])
+    with pytest.raises(ValueError, match="policies >= 2"):
+        spearman_interval(np.zeros((1, 5)), np.zeros((1, 5)))

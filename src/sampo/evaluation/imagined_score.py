@@ -54,6 +54,7 @@ class ImaginedScore:
         self.cov = np.zeros(n)
         self.found = np.zeros(n, bool)
         self.frames = FrameCoverage() if kind == "detector" else None
+        self.traces: list[list[float]] = [[] for _ in range(n)]  # coverage after each step
 
     @property
     def needs_detection(self) -> bool:
@@ -61,16 +62,19 @@ class ImaginedScore:
 
     def step(self, reward: np.ndarray, info: dict, det: PushTDetection | None,
              running: np.ndarray) -> np.ndarray:  # fmt: skip
-        """Take one step's outputs of the running episodes; returns which of them succeeded."""
+        """Take one step's outputs of the running episodes; returns which of them succeeded.
+        The coverage of each running episode after this step is appended to its trace."""
         if self.frames is None:
             r = np.asarray(reward, np.float64)
             self.last_reward[running] = r[running]
-            if self.success_head:
-                return np.asarray(info["success_prob"]) >= 0.5
-            return r >= 1.0
-        cov, found = self.frames.of_detection(det, running)
-        self.cov[running], self.found[running] = cov[running], found[running]
-        return self.frames.success(cov)
+            hit = (np.asarray(info["success_prob"]) >= 0.5) if self.success_head else r >= 1.0
+        else:
+            cov, found = self.frames.of_detection(det, running)
+            self.cov[running], self.found[running] = cov[running], found[running]
+            hit = self.frames.success(cov)
+        for j in np.flatnonzero(running):
+            self.traces[j].append(self.final_coverage(j))
+        return hit
 
     def final_coverage(self, j: int) -> float:
         if self.frames is None:

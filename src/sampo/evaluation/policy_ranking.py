@@ -55,6 +55,7 @@ from sampo.core.io import atomic_write_json, read_json
 from sampo.data.pusht_detect import detect
 from sampo.evaluation.imagined_score import IMAGINED_SCORES, NO_RETURN, ImaginedScore, resolve_score
 from sampo.evaluation.pusht_world import PushTWorld
+from sampo.evaluation.ranking_horizon import by_horizon, final_interval
 from sampo.evaluation.ranking_report import Run, summarize, write_report, write_videos
 
 AGENT_SOURCES = ("auto", "head", "detector")
@@ -133,7 +134,8 @@ def real_runs(world: PushTWorld, name: str, cfg: RankingConfig, bar=None):
         es, ps = episode_seeds(cfg.seed, i)
         r = run_episode(pol, env, cfg.steps, es, ps, agent_pos=use_pos, warmup=cfg.context - 1)
         frames = np.concatenate([r.context, r.frames[1:]])
-        runs.append(Run(r.final_coverage, r.success, r.ret, len(r.rewards), frames))
+        runs.append(Run(r.final_coverage, r.success, r.ret, len(r.rewards), frames,
+                        coverage=r.coverage, initial_coverage=r.initial_coverage))  # fmt: skip
         contexts.append(r.context)
         agents.append(r.agent[0])
         if bar is not None:
@@ -209,7 +211,8 @@ def _imagine(world: PushTWorld, name, cfg: RankingConfig, idx, contexts, agents,
     for j in range(n):
         ret = float(np.sum(rewards[j])) if heads["reward"] else None
         runs.append(Run(score.final_coverage(j), bool(success[j]), ret, len(rewards[j]),
-                        np.stack(frames[j]), score.block_found(j)))  # fmt: skip
+                        np.stack(frames[j]), score.block_found(j),
+                        coverage=np.array(score.traces[j])))  # fmt: skip
     return runs
 
 
@@ -286,6 +289,8 @@ def simulate(
         "delta_unit": "coverage points (percent)",
         "episode_mean_abs_delta": float(np.mean(paired)),
         "success": {k: suc[k] for k in ("spearman", "kendall", "mean_abs_delta", "max_abs_delta")},
+        "spearman_interval": final_interval(recs),
+        "by_horizon": by_horizon(recs, cfg.steps),
         "policies": {
             n: {
                 "real": recs[n]["real"],

@@ -9,9 +9,12 @@
   ``detector``: where the imagined coverage came from; with ``detector`` each policy has
   ``block_not_found``, the imagined episodes whose last frame lost the block) and ``notes``
   (why a null field is null); NaN (an undefined correlation, e.g. every real score tied) is
-  written as null;
-- ``OUT/ranking.md``: the table, naming the imagined score;
+  written as null; ``spearman_interval``: the 90 % paired bootstrap interval of rho over
+  episodes; ``by_horizon``: the same agreement on the coverage after k steps for
+  several k (:mod:`sampo.evaluation.ranking_horizon`; null for parts cached without traces);
+- ``OUT/ranking.md``: the tables, naming the imagined score;
 - ``OUT/ranking_scatter.png``: imagined against real final coverage, one point per policy;
+- ``OUT/ranking_horizon.png``: Spearman / Kendall and |delta| against the horizon k;
 - ``OUT/videos/<policy>_<i>.mp4``: the real episode (left) beside the imagined one (right) from
   the same context frames (Fig. 6), upscaled 4x (nearest) for viewing.
 """
@@ -27,6 +30,7 @@ import numpy as np
 
 from sampo.core.io import atomic_write_json, atomic_write_text
 from sampo.core.media import save_video
+from sampo.evaluation import ranking_horizon as horizon
 
 VIDEO_ZOOM = 4
 
@@ -41,12 +45,17 @@ class Run:
     steps: int
     frames: np.ndarray | None = None  # (Tc + steps, H, W, 3) from the first context frame
     block_found: bool | None = None  # detector score: the block found in the last frame
+    coverage: np.ndarray | None = None  # (steps,) the coverage after each step
+    initial_coverage: float = 0.0  # before the first step (the real simulator's)
 
     def scalars(self) -> dict[str, Any]:
         out = {"final_coverage": self.final_coverage, "success": self.success,
                "return": self.ret, "steps": self.steps}  # fmt: skip
         if self.block_found is not None:
             out["block_found"] = self.block_found
+        if self.coverage is not None:
+            out["coverage"] = [round(float(c), 6) for c in self.coverage]
+            out["initial_coverage"] = round(float(self.initial_coverage), 6)
         return out
 
 
@@ -137,7 +146,9 @@ def markdown(result: dict[str, Any]) -> str:
         )
     lines += [
         "",
-        f"Spearman rho {_fmt(result['spearman'])}, Kendall tau {_fmt(result['kendall'])}, "
+        f"Spearman rho {_fmt(result['spearman'])} (90 % bootstrap over episodes: "
+        f"{horizon.interval_text(result.get('spearman_interval'))}), "
+        f"Kendall tau {_fmt(result['kendall'])}, "
         f"mean abs delta {_fmt(result['mean_abs_delta'], 1)} points, max "
         f"{_fmt(result['max_abs_delta'], 1)} (final coverage; per episode, paired: "
         f"{_fmt(result['episode_mean_abs_delta'], 1)}). On success rates: Spearman "
@@ -145,6 +156,8 @@ def markdown(result: dict[str, Any]) -> str:
         f"{_fmt(result['success']['mean_abs_delta'], 1)} points.",
         "",
     ]
+    if "by_horizon" in result:
+        lines += horizon.markdown(result["by_horizon"])
     for key, why in (result.get("notes") or {}).items():
         lines += [f"{key}: null, {why}.", ""]
     return "\n".join(lines)
@@ -180,3 +193,5 @@ def write_report(out: Path, result: dict[str, Any]) -> None:
     atomic_write_json(out / "ranking.json", _clean(result))
     atomic_write_text(out / "ranking.md", markdown(result))
     scatter(result, out / "ranking_scatter.png")
+    if result.get("by_horizon"):
+        horizon.plot(result["by_horizon"], out / "ranking_horizon.png")

@@ -7,7 +7,10 @@ Given one score per policy measured in the real simulator and inside the world m
 - :func:`kendall`: Kendall's tau-b, ``(concordant - discordant) / sqrt((n0 - n1) (n0 - n2))``
   over the pairs of policies, which counts a tie in one list and not in the other as neither and
   shrinks the denominator accordingly;
-- :func:`ranking_agreement`: both, with ``|real - imagined|`` per policy and its mean and max.
+- :func:`ranking_agreement`: both, with ``|real - imagined|`` per policy and its mean and max;
+- :func:`spearman_interval` (ours): how much rho moves with the episodes drawn, a paired
+  bootstrap over episodes (every policy runs from the same initial states, so episode i of
+  every policy, real and imagined, is resampled together).
 
 A correlation of a constant list is undefined: NaN (the JSON writers turn it into null).
 """
@@ -73,3 +76,34 @@ def ranking_agreement(
         "max_abs_delta": float(delta.max()),
         "abs_delta": {n: float(d) for n, d in zip(names, delta)},
     }
+
+
+def spearman_interval(real: np.ndarray, imagined: np.ndarray, level: float = 0.9,
+                      draws: int = 2000, seed: int = 0) -> dict:  # fmt: skip
+    """The bootstrap interval of Spearman's rho over episodes (module doc).
+
+    ``real``, ``imagined``: (policies, episodes) per-episode scores, episode i of every policy
+    from the same initial state. Each draw resamples the episode indices with replacement, takes
+    each policy's mean over them on both sides and ranks; draws where either side's means all tie
+    (rho undefined) are left out and counted. Returns ``low`` and ``high`` (the central ``level``
+    interval), ``level``, ``draws`` and ``undefined``; low / high are NaN when no draw is defined.
+    """
+    x, y = np.asarray(real, np.float64), np.asarray(imagined, np.float64)
+    if x.ndim != 2 or x.shape != y.shape or x.shape[0] < 2 or x.shape[1] < 1:
+        raise ValueError(
+            f"ranking: need two (policies >= 2, episodes) arrays, got {x.shape} {y.shape}"
+        )
+    if not (0.0 < level < 1.0) or draws < 1:
+        raise ValueError(f"ranking: level must be in (0, 1) and draws >= 1, got {level}, {draws}")
+    rng = np.random.default_rng(seed)
+    n = x.shape[1]
+    rhos = []
+    for _ in range(draws):
+        idx = rng.integers(0, n, n)
+        r = spearman(x[:, idx].mean(1), y[:, idx].mean(1))
+        if np.isfinite(r):
+            rhos.append(r)
+    lo, hi = (np.quantile(rhos, [(1 - level) / 2, (1 + level) / 2]) if rhos
+              else (float("nan"), float("nan")))  # fmt: skip
+    return {"low": float(lo), "high": float(hi), "level": level, "draws": draws,
+            "undefined": draws - len(rhos)}  # fmt: skip
