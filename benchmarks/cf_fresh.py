@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import shlex
 import sys
 import tempfile
 import time
@@ -34,7 +33,7 @@ from sampo.data.store import EpisodeStore
 from sampo.world.checks import WorldEval
 
 sys.path.insert(0, str(Path(__file__).parent))
-from speed_common import load_average, machine, write_result  # noqa: E402
+from speed_common import command_line, finish  # noqa: E402
 
 RESULTS = Path(__file__).parent / "results"
 HELD_OUT_SEED = 20261216  # the shipped model's test's seed; the quickstart's data is seed 0
@@ -73,15 +72,11 @@ def main(argv: list[str] | None = None) -> dict:
             print(f"{ckpt}: CF Acc {acc:.2f} % (+- {se:.2f}), PSNR {m.get('val_psnr'):.2f} dB")
     out = {
         "benchmark": "cf_fresh",
-        "command": "python "
-        + " ".join(shlex.quote(a) for a in [sys.argv[0], *(argv or sys.argv[1:])]),
+        "command": command_line(argv),
         "settings": {k: getattr(args, k) for k in ("episodes", "steps", "clips", "seed")},
         "models": rows,
-        "seconds": round(time.perf_counter() - t0, 1),
-        "machine": machine() | {"load_average": load_average()},
     }
-    write_result(out, args.out)
-    return out
+    return finish(out, args.out, t0)
 
 
 if __name__ == "__main__":

@@ -174,6 +174,25 @@ def resumable_rows(path, command: str) -> list[dict]:
     return list(old.get("results", []))
 
 
+def command_line(argv: list[str] | None) -> str:
+    """The benchmark's command as typed (``python SCRIPT ARGS``), for its result record."""
+    import shlex
+    import sys
+
+    return "python " + " ".join(shlex.quote(a) for a in [sys.argv[0], *(argv or sys.argv[1:])])
+
+
+def finish(result: dict, out, started: float) -> dict:
+    """Add the seconds since ``started`` (``time.perf_counter()``) and the machine with its load to
+    a benchmark's ``result``, write it to ``out`` (:func:`write_result`) and return it."""
+    import time
+
+    result["seconds"] = round(time.perf_counter() - started, 1)
+    result["machine"] = machine() | {"load_average": load_average()}
+    write_result(result, out)
+    return result
+
+
 def write_result(result: dict, out) -> None:
     """Write a benchmark's result JSON atomically to ``out`` (nothing when ``out`` is None)."""
     if out:

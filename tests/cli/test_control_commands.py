@@ -15,6 +15,7 @@ import yaml
 
 from sampo.cli import main
 from sampo.control.real_sim import coverage, episode_seeds, make_env
+from tests.helpers.cli import one_line_error
 from tests.helpers.pusht_world import save_pusht_checkpoint, write_pusht_store
 from tests.helpers.task_world import task_model, write_task_store
 from tests.helpers.tiny_world import tiny_tokenizer
@@ -97,20 +98,11 @@ def test_plan_writes_the_three_controllers(pusht):
     assert "| world_model |" in (out / "mpc.md").read_text()
 
 
-def _one_line_error(capsys, *args) -> str:
-    """The command ``args`` fails with exit status 2 and a one-line message: that message."""
-    capsys.readouterr()
-    assert main(list(args)) == 2
-    msg = capsys.readouterr().err.strip()
-    assert "\n" not in msg
-    return msg
-
-
-def test_bad_inputs_give_one_line_errors(pusht, tmp_path, capsys):
+def test_bad_inputs_giveone_line_errors(pusht, tmp_path, capsys):
     root, store, run = pusht
 
     out = str(tmp_path / "o")
-    err = functools.partial(_one_line_error, capsys)
+    err = functools.partial(one_line_error, capsys)
     assert "not found" in err("simulate", str(tmp_path / "none"), "--out", out)
     bad = tmp_path / "bad"
     save_pusht_checkpoint(bad)
@@ -123,6 +115,19 @@ def test_bad_inputs_give_one_line_errors(pusht, tmp_path, capsys):
     assert "simulate.policies" in err("simulate", str(run), "--out", out, "--policies", "x", "y")
     assert "simulate.episodes" in err("simulate", str(run), "--out", out, "--episodes", "0")
     assert "planner.samples" in err("plan", str(run), "--out", out, "--samples", "0")
+    # checked before any episode runs, and nothing is left behind
+    assert "simulate.seed" in err("simulate", str(run), "--out", out, "--seed", "-5")
+    assert "plan.seed" in err("plan", str(run), "--out", out, "--seed", "-1")
+    assert "simulate.videos" in err("simulate", str(run), "--out", out, "--videos", "-1")
+    assert "not commas" in err("simulate", str(run), "--out", out, "--policies", "hold,random")
+    assert "unknown ['x']" in err("simulate", str(run), "--out", out, "--policies", "x")
+    assert not Path(out).exists()
+    # a dataset (or a run) is never used as the output directory
+    for cmd in ("simulate", "plan"):
+        msg = err(cmd, str(run), "--out", str(store))
+        assert "holds meta.json" in msg and f"sampo {cmd} never writes into it" in msg
+    assert "holds config.yaml" in err("simulate", str(run), "--out", str(run))
+    assert not (store / "parts").exists() and not (store / "ranking.json").exists()
     headless = tmp_path / "headless"
     task_model("reward_head=false").save_pretrained(headless, tokenizer=tiny_tokenizer())
     msg = err("simulate", str(headless), "--data", str(store), "--out", out,
@@ -172,7 +177,7 @@ def test_simulate_and_plan_default_to_the_shipped_model(tmp_path, monkeypatch, c
     m = json.loads((plan / "mpc.json").read_text())
     assert np.isfinite(m["world_model"]["return"]) and m["data"].endswith("dataset.json")
 
-    err = functools.partial(_one_line_error, capsys)
+    err = functools.partial(one_line_error, capsys)
     assert "no shipped model 'nope'" in err("simulate", "pretrained:nope", "--out", str(sim))
     bad = tmp_path / "shipped"
     shutil.copytree(shipped_dir("pusht"), bad)

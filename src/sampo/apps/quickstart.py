@@ -25,6 +25,7 @@ from typing import Any
 from sampo.core.config import load_config, read_preset
 from sampo.core.io import atomic_write_json
 from sampo.core.lock import locks_dir
+from sampo.core.outdir import check_quickstart_dir
 
 PRESET = "pusht-quick"
 
@@ -59,6 +60,7 @@ def quickstart(
     from sampo.world.train import load_world_config, train_world_model
 
     out = Path(out)
+    check_quickstart_dir(out)
     # Read every section first: a typo in the preset fails here, before any work starts.
     raw = read_preset(preset)
     collect_cfg = _collect_config(raw, episodes, seed)

@@ -21,6 +21,7 @@ import torch
 from sampo.apps.annotate import panel, side_by_side, stack
 from sampo.core.io import atomic_write_bytes
 from sampo.core.media import save_video
+from sampo.world.config import check_ode_steps
 
 
 @dataclass
@@ -85,7 +86,11 @@ def rollout_video(checkpoint, data, out, cfg: RolloutVideoConfig | None = None,
     except KeyError:
         raise ValueError(f"--episode: {store.root} has no episode {cfg.episode}") from None
     tc, length = cfg.context, len(ep)
-    if cfg.context < 1 or not 0 <= cfg.start <= length - tc:
+    if not 1 <= tc <= length - 1:
+        raise ValueError(f"--context: must be in 1 .. {length - 1} for episode {cfg.episode} "
+                         f"of {length} frames, got {tc}")  # fmt: skip
+    check_ode_steps(cfg.ode_steps, model.cfg)
+    if not 0 <= cfg.start <= length - tc:
         raise ValueError(
             f"--start: {cfg.start} leaves no {tc} context frames in episode {cfg.episode} "
             f"of {length} frames"

@@ -24,6 +24,7 @@ import numpy as np
 import torch
 
 from sampo.tokenizer.autoencoder import to_uint8
+from sampo.world.config import check_ode_steps
 from sampo.world.planner import PlannerCache
 from sampo.world.rollout import encode_context, inference_autocast, resolve_dtype
 from sampo.world.sampler import next_frame_fn
@@ -79,6 +80,7 @@ class LatentStepper:
 
     def __init__(self, model, tokenizer, steps=None, solver: str | None = None, dtype=None,
                  fast: bool = True):  # fmt: skip
+        check_ode_steps(steps, model.cfg, "ode_steps")
         self.model = model.eval()
         self.tokenizer = tokenizer
         self.cfg = model.cfg

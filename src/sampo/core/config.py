@@ -15,6 +15,7 @@ command asks for (``section="tokenizer"``).
 from __future__ import annotations
 
 import dataclasses
+import math
 from importlib import resources
 from pathlib import Path
 from typing import Any, TypeVar
@@ -120,10 +121,30 @@ def load_config(
         obj = OmegaConf.to_object(merged)
     except OmegaConfBaseException as exc:
         raise ConfigError(_describe(exc, cls.__name__)) from None
+    check_finite(obj)
     validate = getattr(obj, "validate", None)
     if callable(validate):
         validate()
     return obj  # type: ignore[return-value]
+
+
+def check_finite(obj: Any, prefix: str = "") -> None:
+    """Refuse a NaN or an infinity anywhere in a config dataclass (nested dataclasses, lists and
+    dicts included): ``ConfigError`` naming the dotted key. No sampo setting takes one, and a
+    non-finite value would otherwise surface hours later as NaN weights or a failed save."""
+    if dataclasses.is_dataclass(obj):
+        items = ((f.name, getattr(obj, f.name)) for f in dataclasses.fields(obj))
+    elif isinstance(obj, dict):
+        items = ((str(k), v) for k, v in obj.items())
+    elif isinstance(obj, (list, tuple)):
+        items = ((f"[{i}]", v) for i, v in enumerate(obj))
+    else:
+        if isinstance(obj, float) and not math.isfinite(obj):
+            raise ConfigError(f"{prefix}: must be a finite number, got {obj}")
+        return
+    for name, value in items:
+        key = f"{prefix}{name}" if not prefix or name.startswith("[") else f"{prefix}.{name}"
+        check_finite(value, key)
 
 
 def to_dict(cfg: Any) -> dict[str, Any]:

@@ -6,7 +6,9 @@ Each kind of directory sampo writes is recognised by its files: an episode store
 ``final/``, ``model/``, ``tokenizer/``), a quickstart (``quickstart.json``) and an evaluation
 report (a ``metrics.json`` with ``protocol`` and ``checkpoint``). ``sampo eval RUN --out RUN``
 would replace the run's own ``metrics.json``, and ``sampo train --out DATA`` would scatter a run
-through a dataset, so both are refused with a one-line error before anything is loaded.
+through a dataset, so both are refused with a one-line error before anything is loaded; so are
+``sampo simulate`` / ``sampo plan`` into any of these, and a quickstart into a dataset, cache or
+model.
 """
 
 from __future__ import annotations
@@ -54,12 +56,39 @@ def check_report_dir(out: str | Path) -> None:
 def check_run_dir(out: str | Path) -> None:
     """Refuse (ValueError naming the file) a training-run directory that holds a dataset, a latent
     cache, a saved model or a quickstart."""
+    _refuse(
+        out,
+        STORE + CACHE + SAVED_MODEL + QUICKSTART,
+        "a dataset, latent cache or model directory, not a training run",
+        "-run",
+    )
+
+
+def _refuse(out: str | Path, names: tuple[str, ...], what: str, example: str) -> None:
+    """ValueError ``OUT: holds NAME ...`` when ``out`` is a directory holding any of ``names``;
+    ``what`` says what it then is and who refuses it, ``example`` the suggested sibling's suffix."""
     out = Path(out)
-    if not out.is_dir():
-        return
-    name = _found(out, STORE + CACHE + SAVED_MODEL + QUICKSTART)
+    name = _found(out, names) if out.is_dir() else None
     if name is not None:
         raise ValueError(
-            f"{out}: holds {name}, so it is a dataset, latent cache or model directory, not a "
-            f"training run: choose another --out (e.g. {out.parent / (out.name + '-run')})"
+            f"{out}: holds {name}, so it is {what}: choose another --out (e.g. "
+            f"{out.parent / (out.name + example)})"
         )
+
+
+def check_results_dir(out: str | Path, command: str) -> None:
+    """Refuse (ValueError naming the file) an output directory of ``sampo simulate`` / ``sampo
+    plan`` (``command``) that holds a dataset, latent cache, saved model, training run or
+    quickstart: their result files and ``parts/`` would be scattered through it."""
+    _refuse(out, STORE + CACHE + SAVED_MODEL + RUN + QUICKSTART,
+            f"a dataset, cache, model or run directory; {command} never writes into it",
+            "-" + command.split()[-1])  # fmt: skip
+
+
+def check_quickstart_dir(out: str | Path) -> None:
+    """Refuse (ValueError naming the file) a quickstart directory that holds a dataset, latent
+    cache or saved model (a quickstart's own files, ``quickstart.json`` and its stages' folders,
+    are how it resumes)."""
+    _refuse(out, STORE + CACHE + SAVED_MODEL,
+            "a dataset, latent cache or model directory; the quickstart never writes into it",
+            "-quickstart")  # fmt: skip

@@ -54,6 +54,15 @@ class ExportOptions:
     video_file_mb: float = 200.0
     robot_type: str | None = None
 
+    def validate(self) -> None:
+        """One-line errors naming the flag, before anything is written."""
+        if not 0 <= self.crf <= 63:  # the range of libsvtav1 and libaom (libx264: 0..51)
+            raise ValueError(f"--crf: must be in 0 .. 63, got {self.crf}")
+        if self.gop < 1:
+            raise ValueError(f"gop: must be >= 1, got {self.gop}")
+        if self.chunks_size < 1 or self.data_file_mb <= 0 or self.video_file_mb <= 0:
+            raise ValueError("chunks_size, data_file_mb and video_file_mb must be > 0")
+
 
 def _fps(store: EpisodeStore) -> int:
     fps = float(store.meta.fps)
@@ -125,6 +134,7 @@ def export_lerobot(
     import pyarrow.parquet as pq
 
     opts = opts or ExportOptions()
+    opts.validate()
     store = EpisodeStore.open(src)
     dst = Path(dst)
     if dst.exists():

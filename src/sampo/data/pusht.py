@@ -71,6 +71,8 @@ class CollectConfig:
     test_fraction: float = 0.1
 
     def validate(self) -> None:
+        if self.seed < 0:
+            raise ConfigError(f"seed: must be >= 0, got {self.seed}")
         if self.episodes < 1 or self.steps < 1:
             raise ConfigError("episodes and steps must be >= 1")
         if self.image_size < 8:

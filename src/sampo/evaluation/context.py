@@ -82,9 +82,19 @@ class EvalContext:
 
 
 def resolve_device(name: str) -> torch.device:
+    """``cpu``, ``cuda``, ``cuda:N`` or ``auto`` (CUDA where available); anything else, or CUDA on
+    a build or machine without it, is a one-line ``ValueError`` naming ``--device``."""
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    return torch.device(name)
+    try:
+        dev = torch.device(name)
+    except (RuntimeError, TypeError):
+        raise ValueError(f"--device: must be cpu, cuda, cuda:N or auto, got {name!r}") from None
+    if dev.type not in ("cpu", "cuda"):
+        raise ValueError(f"--device: must be cpu, cuda, cuda:N or auto, got {name!r}")
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"--device {name}: CUDA is not available here (use cpu or auto)")
+    return dev
 
 
 def stage_seed(seed: int, *parts: int) -> int:

@@ -53,6 +53,7 @@ from sampo.control.pusht_score import FrameScore
 from sampo.control.real_sim import episode_seeds, make_env, run_episode, set_scene
 from sampo.core.config import ConfigError
 from sampo.core.io import atomic_write_json, atomic_write_text, read_json
+from sampo.core.outdir import check_results_dir
 from sampo.data.actions import ActionNormalizer
 from sampo.data.pusht_detect import GOAL_POSE
 from sampo.evaluation.pusht_world import PushTWorld, open_pusht_world
@@ -93,6 +94,8 @@ class PlanEvalConfig:
             raise ConfigError(f"plan.objective: must be one of {'|'.join(OBJECTIVES)}")
         if self.episodes < 1 or self.steps < 1 or self.context < 1:
             raise ConfigError("plan.episodes, plan.steps and plan.context must be >= 1")
+        if self.seed < 0:
+            raise ConfigError(f"plan.seed: must be >= 0, got {self.seed}")
         bad = [m for m in self.methods if m not in METHODS]
         if bad or not self.methods:
             raise ConfigError(f"plan.methods: choose from {', '.join(METHODS)}, got {bad}")
@@ -211,6 +214,7 @@ def plan(checkpoint: str | Path | None, data: str | Path | None, out: str | Path
     """Run the comparison (module doc); writes ``OUT/mpc.json`` and ``OUT/mpc.md``."""
     cfg = cfg or PlanEvalConfig()
     cfg.validate()
+    check_results_dir(out, "sampo plan")
     world = open_pusht_world(checkpoint, data, inference=cfg.inference)
     # the steps the planning rollouts really take: recorded, and part of the episodes' cache key
     cfg = replace(cfg, plan_ode_steps=planning_steps(cfg.plan_ode_steps, world.model) or [])

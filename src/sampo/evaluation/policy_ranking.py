@@ -52,6 +52,7 @@ from sampo.control.real_sim import episode_seeds, make_env, run_episode
 from sampo.control.vector_env import WorldModelVectorEnv
 from sampo.core.config import ConfigError
 from sampo.core.io import atomic_write_json, read_json
+from sampo.core.outdir import check_results_dir
 from sampo.data.pusht_detect import detect
 from sampo.evaluation.imagined_score import IMAGINED_SCORES, NO_RETURN, ImaginedScore, resolve_score
 from sampo.evaluation.pusht_world import PushTWorld
@@ -80,23 +81,26 @@ class RankingConfig:
         for key in ("episodes", "steps", "chunk", "context", "batch"):
             if getattr(self, key) < 1:
                 raise ConfigError(f"simulate.{key}: must be >= 1, got {getattr(self, key)}")
-        if len(self.policies) < 2 or len(set(self.policies)) != len(self.policies):
-            raise ConfigError(f"simulate.policies: need >= 2 distinct names, got {self.policies}")
-        if self.agent_source not in AGENT_SOURCES:
+        for key in ("seed", "videos"):
+            if getattr(self, key) < 0:
+                raise ConfigError(f"simulate.{key}: must be >= 0, got {getattr(self, key)}")
+        if any("," in p for p in self.policies):
             raise ConfigError(
-                f"simulate.agent_source: must be one of {'|'.join(AGENT_SOURCES)}, "
-                f"got {self.agent_source!r}"
-            )
-        if self.imagined_score not in IMAGINED_SCORES:
-            raise ConfigError(
-                f"simulate.imagined_score: must be one of {'|'.join(IMAGINED_SCORES)}, "
-                f"got {self.imagined_score!r}"
+                f"simulate.policies: names are separated by spaces, not commas, got {self.policies}"
             )
         bad = [p for p in self.policies if p not in CAMERA_POLICIES]
         if bad:
             raise ConfigError(
                 f"simulate.policies: unknown {bad}; choose from {', '.join(CAMERA_POLICIES)}"
             )
+        if len(self.policies) < 2 or len(set(self.policies)) != len(self.policies):
+            raise ConfigError(f"simulate.policies: need >= 2 distinct names, got {self.policies}")
+        for key, choices in (("agent_source", AGENT_SOURCES), ("imagined_score", IMAGINED_SCORES)):
+            if getattr(self, key) not in choices:
+                raise ConfigError(
+                    f"simulate.{key}: must be one of {'|'.join(choices)}, "
+                    f"got {getattr(self, key)!r}"
+                )
 
 
 def score_kind(world: PushTWorld, cfg: RankingConfig) -> str:
@@ -262,6 +266,7 @@ def simulate(
 
     cfg = cfg or RankingConfig()
     cfg.validate()
+    check_results_dir(out, "sampo simulate")
     world = open_pusht_world(checkpoint, data, inference=cfg.inference)
     kind = score_kind(world, cfg)
     out = Path(out)

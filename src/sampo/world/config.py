@@ -262,3 +262,15 @@ class WorldModelConfig:
                 f"Pool_s of scale {s} has {self.latent_channels}*{k}*{k} features, more than "
                 f"planner_dim={self.planner_dim}; lower pool_side",
             )
+
+
+def check_ode_steps(steps, cfg: WorldModelConfig, flag: str = "--ode-steps") -> None:
+    """Refuse an inference ``ode_steps`` override (``ConfigError`` naming ``flag``) that does not
+    give one count >= 1 per scale of ``cfg``; an empty or None one means the model's own."""
+    if not steps:
+        return
+    steps = list(steps)
+    if len(steps) != cfg.num_scales:
+        raise ConfigError(f"{flag}: needs {cfg.num_scales} entries (one per scale), got {steps}")
+    if not all(isinstance(k, int) and k >= 1 for k in steps):
+        raise ConfigError(f"{flag}: entries must be integers >= 1, got {steps}")

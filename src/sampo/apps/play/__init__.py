@@ -25,10 +25,12 @@ def load_play_world(checkpoint=None, data=None, ode_steps=None, dtype=None,
     from sampo.control.world_spec import load_world
     from sampo.core.io import read_json
     from sampo.data.store import EpisodeStore
+    from sampo.world.config import check_ode_steps
     from sampo.world.persist import model_dir
 
     ckpt = resolve_checkpoint(checkpoint)
     model, tok = load_world(ckpt, inference=inference)
+    check_ode_steps(ode_steps, model.cfg)
     card_path = Path(ckpt) / CARD_FILE
     given = any(str(i).startswith("model.ode_steps") for i in inference)
     if not ode_steps and not given and card_path.exists():  # a shipped model's play setting

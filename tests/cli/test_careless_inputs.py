@@ -1,0 +1,118 @@
+"""Mistakes a hurried user makes get a one-line error naming the flag or key, before any work
+and without leaving files behind: NaN / infinite settings, negative seeds, a dataset as the
+quickstart's output, ODE steps that do not fit the model's scales, an unknown device, an encoder
+quality out of range, a context longer than the episode."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from sampo.core.config import ConfigError, check_finite, load_config
+from sampo.data.pusht import CollectConfig
+from sampo.evaluation.context import resolve_device
+from sampo.world.config import WorldModelConfig, check_ode_steps
+from tests.helpers.cli import one_line_error
+from tests.helpers.pusht_world import save_pusht_checkpoint, write_pusht_store
+
+
+@pytest.mark.parametrize("value", ["nan", "inf", "-inf", ".nan"])
+def test_non_finite_settings_are_refused_naming_the_key(value):
+    with pytest.raises(ConfigError, match=r"^weights\.random: must be a finite number"):
+        load_config(CollectConfig, overrides=[f"weights.random={value}"])
+    with pytest.raises(ConfigError, match=r"^max_command: must be a finite number"):
+        load_config(CollectConfig, overrides=[f"max_command={value}"])
+    load_config(CollectConfig, overrides=["max_command=50.5"])  # a finite float is fine
+
+
+def test_check_finite_walks_nested_lists_and_dicts():
+    from dataclasses import dataclass, field
+
+    @dataclass
+    class Inner:
+        xs: list[float] = field(default_factory=lambda: [1.0, math.inf])
+
+    @dataclass
+    class Outer:
+        inner: Inner = field(default_factory=Inner)
+        table: dict[str, float] = field(default_factory=lambda: {"a": 0.0})
+
+    with pytest.raises(ConfigError, match=r"^inner\.xs\[1\]: must be a finite number, got inf"):
+        check_finite(Outer())
+    check_finite(Outer(inner=Inner(xs=[1.0, 2.0])))
+    with pytest.raises(ConfigError, match=r"^table\.a:"):
+        check_finite(Outer(inner=Inner(xs=[]), table={"a": math.nan}))
+
+
+def test_train_refuses_nan_before_touching_the_output(tmp_path, capsys):
+    out = tmp_path / "run"
+    for item in ("model.lambda_roll=inf", "train.weight_decay=nan", "train.grad_clip=nan"):
+        msg = one_line_error(capsys, "train", "--data", str(tmp_path / "none"), "--tokenizer",
+                              str(tmp_path / "tk"), "--out", str(out), item)  # fmt: skip
+        assert msg.endswith("must be a finite number, got " + item.split("=")[1])
+        assert item.split("=")[0] in msg
+    assert not out.exists()
+
+
+def test_negative_seed_and_dataset_as_quickstart_output(tmp_path, capsys):
+    out = tmp_path / "c1"
+    assert "seed: must be >= 0" in one_line_error(
+        capsys, "collect", "pusht", "--out", str(out), "--episodes", "2", "--seed", "-1"
+    )
+    assert not out.exists()  # a later, correct collect into c1 is not blocked
+    store = write_pusht_store(tmp_path / "data")
+    msg = one_line_error(capsys, "quickstart", "--out", str(store), "--episodes", "3")
+    assert "holds meta.json" in msg and str(store) + "-quickstart" in msg
+    assert not (store / "quickstart.json").exists() and not (store / "data").exists()
+
+
+def test_ode_steps_must_give_one_count_per_scale():
+    cfg = WorldModelConfig()
+    n = cfg.num_scales
+    check_ode_steps(None, cfg)
+    check_ode_steps([], cfg)
+    check_ode_steps([2] * n, cfg)
+    with pytest.raises(ConfigError, match=rf"--ode-steps: needs {n} entries"):
+        check_ode_steps([1, 2], cfg)
+    with pytest.raises(ConfigError, match=rf"--ode-steps: needs {n} entries"):
+        check_ode_steps([1] * (n + 2), cfg)
+    with pytest.raises(ConfigError, match=r"ode_steps: entries must be integers >= 1"):
+        check_ode_steps([0] * n, cfg, "ode_steps")
+
+
+def test_rollout_flags_are_checked_against_the_model_and_episode(tmp_path, capsys):
+    model = save_pusht_checkpoint(tmp_path / "m")
+    store = write_pusht_store(tmp_path / "data")
+    base = ["rollout", str(model), "--data", str(store), "--out", str(tmp_path / "r.mp4")]
+    assert "--ode-steps: needs" in one_line_error(capsys, *base, "--ode-steps", "1", "2")
+    assert "entries must be integers >= 1" in one_line_error(
+        capsys, *base, "--ode-steps", "0", "0", "0", "0"
+    )
+    for tc in ("0", "500"):
+        assert one_line_error(capsys, *base, "--context", tc).startswith(
+            "sampo rollout: error: --context: must be in 1 .."
+        )
+    assert not (tmp_path / "r.mp4").exists()
+
+
+def test_device_names_are_checked():
+    assert resolve_device("cpu").type == "cpu"
+    with pytest.raises(ValueError, match="--device: must be cpu, cuda, cuda:N or auto"):
+        resolve_device("cdua")
+    with pytest.raises(ValueError, match="--device: must be"):
+        resolve_device("meta")
+    import torch
+
+    if not torch.cuda.is_available():
+        with pytest.raises(ValueError, match="CUDA is not available"):
+            resolve_device("cuda")
+
+
+def test_export_refuses_an_encoder_quality_out_of_range(tmp_path, capsys):
+    store = write_pusht_store(tmp_path / "data")
+    for crf in ("-3", "999"):
+        msg = one_line_error(capsys, "export", "lerobot", str(store), "--out",
+                              str(tmp_path / "ex"), "--crf", crf)  # fmt: skip
+        assert "--crf: must be in 0 .. 63" in msg
+    assert not (tmp_path / "ex").exists()
