@@ -116,3 +116,10 @@ def test_export_refuses_an_encoder_quality_out_of_range(tmp_path, capsys):
                               str(tmp_path / "ex"), "--crf", crf)  # fmt: skip
         assert "--crf: must be in 0 .. 63" in msg
     assert not (tmp_path / "ex").exists()
+
+
+def test_eval_takes_a_shipped_model_by_name(tmp_path, capsys):
+    # resolved like train --init / rollout / distill; an unknown name is a one-line error
+    msg = one_line_error(capsys, "eval", "pretrained:nosuch", "--data", str(tmp_path / "d"),
+                         "--out", str(tmp_path / "ev"))  # fmt: skip
+    assert "nosuch" in msg and "checkpoint not found" not in msg

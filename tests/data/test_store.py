@@ -78,6 +78,20 @@ def test_truncated_file_names_the_file(tmp_path):
         EpisodeStore.open(tmp_path)
 
 
+def test_nan_actions_on_disk_are_a_corrupt_episode(tmp_path):
+    # written by something other than write_episode (which refuses them): found at open, with
+    # the file named, instead of at the end of a training run
+    make_store(tmp_path)
+    path = tmp_path / "episodes" / "000001" / "actions.npy"
+    a = np.load(path)
+    a[3, 1] = np.nan
+    np.save(path, a)
+    with pytest.raises(CorruptEpisodeError, match=f"{path}: holds NaN or inf"):
+        EpisodeStore.open(tmp_path)
+    with pytest.warns(UserWarning, match="skipped 1"):
+        assert EpisodeStore.open(tmp_path, skip_bad=True).indices == [0, 2, 3]
+
+
 def test_skip_bad_reports_how_many(tmp_path):
     make_store(tmp_path)
     (tmp_path / "episodes" / "000001" / "actions.npy").unlink()

@@ -25,7 +25,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             f"Protocols: {', '.join(sorted(PROTOCOLS))}, or a YAML file of protocol fields."
         ),
     )
-    p.add_argument("checkpoint", metavar="CHECKPOINT", help="saved world model or run directory")
+    p.add_argument(
+        "checkpoint",
+        metavar="CHECKPOINT",
+        help="saved world model, run directory or pretrained:NAME (a shipped model)",
+    )
     p.add_argument("--data", metavar="DIR", required=True, help="episode store to evaluate on")
     p.add_argument("--out", metavar="DIR", required=True, help="report directory to write")
     p.add_argument(
@@ -76,6 +80,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
+    from sampo.control.pretrained import PREFIX as PRETRAINED_PREFIX
+    from sampo.control.pretrained import resolve_checkpoint
     from sampo.evaluation.evaluate import EvalOptions, evaluate
     from sampo.evaluation.report import DESCRIPTIONS, METRIC_KEYS
 
@@ -90,6 +96,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
         figures=not args.no_figures,
         progress=not args.quiet,
     )
+    if str(args.checkpoint).startswith(PRETRAINED_PREFIX):  # a shipped model, as elsewhere
+        args.checkpoint = str(resolve_checkpoint(args.checkpoint))
     m = evaluate(
         args.checkpoint,
         args.data,

@@ -273,6 +273,8 @@ class EpisodeStore:
             dtype = ARRAY_DTYPES.get(name)
             if dtype is not None and arr.dtype != dtype:
                 raise CorruptEpisodeError(f"{path}: dtype {arr.dtype}, the format says {dtype}")
+            if name == "actions" and not np.isfinite(arr).all():  # refused at write, too
+                raise CorruptEpisodeError(f"{path}: holds NaN or inf")
             arrays[name] = arr
         frames = arrays.pop("frames")
         known = {k: arrays.pop(k) for k in EPISODE_ARRAYS[1:] if k in arrays}
