@@ -123,3 +123,37 @@ def test_eval_takes_a_shipped_model_by_name(tmp_path, capsys):
     msg = one_line_error(capsys, "eval", "pretrained:nosuch", "--data", str(tmp_path / "d"),
                          "--out", str(tmp_path / "ev"))  # fmt: skip
     assert "nosuch" in msg and "checkpoint not found" not in msg
+
+
+def test_frames_of_another_size_name_the_store_before_any_episode(tmp_path, capsys):
+    from sampo.data.pusht import CollectConfig, collect_pusht
+
+    small = tmp_path / "d32"
+    cfg = CollectConfig(episodes=2, steps=4, workers=0, image_size=32, val_fraction=0.0,
+                        test_fraction=0.5)  # fmt: skip
+    collect_pusht(small, cfg, progress=False)
+    model = save_pusht_checkpoint(tmp_path / "m")  # its tokenizer takes 64 x 64 frames
+    want = f"{small / 'meta.json'}: field 'image_shape'"
+    out = tmp_path / "o"
+    assert want in one_line_error(capsys, "rollout", str(model), "--data", str(small), "--out",
+                                  str(tmp_path / "r.mp4"))  # fmt: skip
+    assert want in one_line_error(capsys, "simulate", str(model), "--data", str(small), "--out",
+                                  str(out), "--episodes", "1")  # fmt: skip
+    assert want in one_line_error(capsys, "plan", str(model), "--data", str(small), "--out",
+                                  str(out), "--episodes", "1")  # fmt: skip
+    assert not out.exists() and not (tmp_path / "r.mp4").exists()
+
+
+def test_protocol_typos_fail_before_the_work_that_needs_them(tmp_path, capsys):
+    out = tmp_path / "t5"
+    msg = one_line_error(capsys, "reproduce", "table5", "--out", str(out), "num_vidoes=3")
+    assert "num_vidoes" in msg and "Did you mean" in msg
+    assert "unknown protocol 'nosuch'" in one_line_error(
+        capsys, "reproduce", "table5", "--out", str(out), "--protocol", "nosuch"
+    )
+    assert not out.exists()  # nothing collected, nothing trained
+    imp = tmp_path / "im"
+    assert "unknown protocol 'nosuch'" in one_line_error(
+        capsys, "import", "video", str(tmp_path / "src"), "--out", str(imp), "--protocol", "nosuch"
+    )
+    assert not imp.exists()

@@ -71,11 +71,13 @@ def rollout_video(checkpoint, data, out, cfg: RolloutVideoConfig | None = None,
     from sampo.data.actions import ActionNormalizer
     from sampo.data.store import EpisodeStore
     from sampo.metrics.frames import psnr
+    from sampo.tokenizer.frames import check_store_fits
 
     cfg = cfg or RolloutVideoConfig()
     store = EpisodeStore.open(data)
     meta = store.meta
     model, tok = load_world(checkpoint, inference=cfg.inference)
+    check_store_fits(tok, store)
     if meta.action_free or meta.action_dim != model.cfg.action_dim:
         raise ValueError(
             f"{store.root}: the dataset's actions ({meta.action_dim}) do not fit the model's "

@@ -62,6 +62,10 @@ class Table5Config:
             raise ValueError("seeds and workers must be >= 1 and budget_minutes > 0")
         if not self.selected():
             raise ValueError("rows: nothing to run (only SAMPO's row was chosen, with sampo off)")
+        # the evaluation's protocol and its key=value options, checked before hours of training
+        from sampo.evaluation.protocols import get_protocol
+
+        get_protocol(self.protocol, list(self.eval_overrides))
 
 
 def shared_inputs(cfg: Table5Config) -> dict[str, Path]:

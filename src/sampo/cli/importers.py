@@ -14,6 +14,7 @@ from sampo.data.importers import FORMATS, ImportOptions, import_dataset
 from sampo.data.store import EpisodeStore
 from sampo.data.summary import format_summary
 from sampo.evaluation.protocol_fit import FAMILY, protocol_fit
+from sampo.evaluation.protocols import get_protocol
 
 
 def _floats(text: str) -> list[float]:
@@ -120,6 +121,8 @@ def cmd_import(args: argparse.Namespace) -> int:
         tolerance=args.tolerance,
         seed=args.seed,
     )
+    if args.protocol:  # a typo in the name fails before the import, not after it
+        get_protocol(FAMILY.get(args.protocol, args.protocol))
     summary = import_dataset(args.format, args.src, args.out, opts, progress=not args.quiet)
     if summary.get("format") == "sampo-1x-tokens":
         print(

@@ -34,6 +34,7 @@ from sampo.control.pretrained import (
 from sampo.control.world_spec import load_world
 from sampo.data.meta import DatasetMeta
 from sampo.data.store import EpisodeStore
+from sampo.tokenizer.frames import check_store_fits
 
 
 @dataclass
@@ -156,6 +157,8 @@ def open_pusht_world(checkpoint: str | Path | None = None, data: str | Path | No
             f"{meta.action_dim}, image_shape {list(meta.image_shape)})"
         )
     model, tokenizer = load_world(ckpt, device, inference)
+    if store is not None:
+        check_store_fits(tokenizer, store)
     if not model.cfg.action_conditioned:
         raise ValueError(f"{ckpt}: action-free world model (action_conditioned=false)")
     if model.cfg.action_dim != meta.action_dim:
