@@ -34,14 +34,14 @@ def _plain(value):
 
 
 def merge(out: Path, sources: list[Path]) -> dict[str, list[int]]:
-    first = EpisodeStore.open(sources[0]).meta
+    stores = [EpisodeStore.open(src) for src in sources]  # each checked once, before any copy
+    first = stores[0].meta
     (out / "episodes").mkdir(parents=True, exist_ok=True)
     clean_partial_episodes(out)  # copies an interrupted run left half-done
     records: list[EpisodeRecord] = []
     actions: list[np.ndarray] = []
     splits: dict[str, list[int]] = {k: [] for k in first.splits}
-    for k, src in enumerate(sources):
-        store = EpisodeStore.open(src)
+    for k, (src, store) in enumerate(zip(sources, stores)):
         meta = store.meta
         for field in MUST_AGREE:
             if _plain(getattr(meta, field)) != _plain(getattr(first, field)):

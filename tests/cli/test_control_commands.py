@@ -121,6 +121,7 @@ def test_bad_inputs_giveone_line_errors(pusht, tmp_path, capsys):
     assert "simulate.videos" in err("simulate", str(run), "--out", out, "--videos", "-1")
     assert "not commas" in err("simulate", str(run), "--out", out, "--policies", "hold,random")
     assert "unknown ['x']" in err("simulate", str(run), "--out", out, "--policies", "x")
+    assert "--ode-steps: needs" in err("simulate", str(run), "--out", out, "--ode-steps", "1,2")
     assert not Path(out).exists()
     # a dataset (or a run) is never used as the output directory
     for cmd in ("simulate", "plan"):

@@ -8,7 +8,8 @@ import math
 
 import pytest
 
-from sampo.evaluation.ranking_horizon import by_horizon, coverage_at, horizons_for, markdown
+from sampo.evaluation.ranking_horizon import by_horizon, coverage_at, horizons_for
+from sampo.evaluation.ranking_report import horizon_markdown as markdown
 from sampo.metrics.ranking import ranking_agreement
 
 

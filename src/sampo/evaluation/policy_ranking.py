@@ -58,6 +58,7 @@ from sampo.evaluation.imagined_score import IMAGINED_SCORES, NO_RETURN, Imagined
 from sampo.evaluation.pusht_world import PushTWorld
 from sampo.evaluation.ranking_horizon import by_horizon, final_interval
 from sampo.evaluation.ranking_report import Run, summarize, write_report, write_videos
+from sampo.world.config import check_ode_steps
 
 AGENT_SOURCES = ("auto", "head", "detector")
 
@@ -268,6 +269,8 @@ def simulate(
     cfg.validate()
     check_results_dir(out, "sampo simulate")
     world = open_pusht_world(checkpoint, data, inference=cfg.inference)
+    if hasattr(world.model.cfg, "ode_steps"):  # a flow sampler (SAMPO's stepper has none)
+        check_ode_steps(cfg.ode_steps, world.model.cfg)  # before any real episode runs
     kind = score_kind(world, cfg)
     out = Path(out)
     parts = out / "parts"

@@ -30,7 +30,6 @@ import numpy as np
 
 from sampo.core.io import atomic_write_json, atomic_write_text
 from sampo.core.media import save_video
-from sampo.evaluation import ranking_horizon as horizon
 
 VIDEO_ZOOM = 4
 
@@ -147,7 +146,7 @@ def markdown(result: dict[str, Any]) -> str:
     lines += [
         "",
         f"Spearman rho {_fmt(result['spearman'])} (90 % bootstrap over episodes: "
-        f"{horizon.interval_text(result.get('spearman_interval'))}), "
+        f"{interval_text(result.get('spearman_interval'))}), "
         f"Kendall tau {_fmt(result['kendall'])}, "
         f"mean abs delta {_fmt(result['mean_abs_delta'], 1)} points, max "
         f"{_fmt(result['max_abs_delta'], 1)} (final coverage; per episode, paired: "
@@ -157,10 +156,72 @@ def markdown(result: dict[str, Any]) -> str:
         "",
     ]
     if "by_horizon" in result:
-        lines += horizon.markdown(result["by_horizon"])
+        lines += horizon_markdown(result["by_horizon"])
     for key, why in (result.get("notes") or {}).items():
         lines += [f"{key}: null, {why}.", ""]
     return "\n".join(lines)
+
+
+def interval_text(iv: dict[str, Any] | None) -> str:
+    """``low to high``, or ``n/a`` where no bootstrap draw had a defined rho."""
+    if not iv or _fmt(iv["low"]) == "n/a":
+        return "n/a"
+    return f"{_fmt(iv['low'], 2)} to {_fmt(iv['high'], 2)}"
+
+
+def _rho_text(r: dict[str, Any]) -> str:
+    rho = _fmt(r["spearman"])
+    return rho if rho == "n/a" else f"{rho} ({interval_text(r['spearman_interval'])})"
+
+
+def horizon_markdown(rows: list[dict[str, Any]] | None) -> list[str]:
+    """Lines of the by-horizon table (see sampo.evaluation.ranking_horizon) for ``ranking.md``."""
+    if rows is None:
+        return ["By horizon: n/a (the cached parts of this run hold no coverage traces; rerun "
+                "into a new OUT to get them).", ""]  # fmt: skip
+    lines = [
+        "Ranking by the coverage after k steps (the same episodes; module "
+        "`sampo.evaluation.ranking_horizon`):",
+        "",
+        "| k | Spearman (90 % bootstrap) | Kendall | mean abs delta | max abs delta "
+        "| real coverage, lowest - highest |",
+        "|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        real = list(r["real"].values())
+        lines.append(
+            f"| {r['steps']} | {_rho_text(r)} "
+            f"| {_fmt(r['kendall'], 3)} "
+            f"| {_fmt(r['mean_abs_delta'], 1)} | {_fmt(r['max_abs_delta'], 1)} "
+            f"| {min(real):.3f} - {max(real):.3f} |"
+        )
+    return lines + [""]
+
+
+def horizon_plot(rows: list[dict[str, Any]], path):
+    """Spearman / Kendall and the mean |delta| against the horizon."""
+    from sampo.evaluation.figures import _pyplot, _save
+
+    plt = _pyplot()
+    fig, (a, b) = plt.subplots(1, 2, figsize=(8.4, 3.4))
+    ks = [r["steps"] for r in rows]
+    num = lambda key: [np.nan if r[key] is None else r[key] for r in rows]  # noqa: E731
+    a.plot(ks, num("spearman"), "o-", label="Spearman rho")
+    a.plot(ks, num("kendall"), "s--", label="Kendall tau")
+    a.axhline(0.0, color="k", lw=0.6, alpha=0.5)
+    a.set_ylim(-1.05, 1.05)
+    a.set_xlabel("horizon k (steps)")
+    a.set_ylabel("agreement with the real ranking")
+    a.legend(fontsize=8)
+    a.grid(alpha=0.3)
+    b.plot(ks, num("mean_abs_delta"), "o-", label="mean")
+    b.plot(ks, num("max_abs_delta"), "s--", label="max")
+    b.set_xlabel("horizon k (steps)")
+    b.set_ylabel("|real - imagined| coverage (points)")
+    b.legend(fontsize=8)
+    b.grid(alpha=0.3)
+    fig.tight_layout()
+    return _save(fig, path)
 
 
 def scatter(result: dict[str, Any], path: Path) -> Path:
@@ -194,4 +255,4 @@ def write_report(out: Path, result: dict[str, Any]) -> None:
     atomic_write_text(out / "ranking.md", markdown(result))
     scatter(result, out / "ranking_scatter.png")
     if result.get("by_horizon"):
-        horizon.plot(result["by_horizon"], out / "ranking_horizon.png")
+        horizon_plot(result["by_horizon"], out / "ranking_horizon.png")
