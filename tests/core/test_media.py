@@ -1,4 +1,4 @@
-"""Sample rollouts are saved as mp4 (imageio-ffmpeg) or, without it, as GIF."""
+"""Sample rollouts are saved as mp4 (H.264 through PyAV) or, without it, as GIF."""
 
 from __future__ import annotations
 
@@ -14,12 +14,31 @@ def _frames(t=6, h=20, w=24):
     return (rng.random((t, h, w, 3)) * 255).astype(np.uint8)
 
 
-@pytest.mark.skipif(not video.mp4_available(), reason="imageio-ffmpeg not installed")
-def test_mp4_keeps_every_frame_and_the_size(tmp_path):
-    path = video.save_video(_frames(), tmp_path / "rollout.gif", fps=5)
-    assert path.suffix == ".mp4"
-    back = np.stack(list(iio.imiter(path)))
-    assert back.shape == (6, 20, 24, 3)
+@pytest.mark.skipif(not video.mp4_available(), reason="PyAV without an H.264 encoder")
+@pytest.mark.parametrize("size", [(20, 24), (21, 23)])  # odd sides are padded by one pixel
+def test_mp4_keeps_every_frame_and_the_size(tmp_path, size):
+    frames = np.zeros((6, *size, 3), np.uint8)
+    frames[:, :, : size[1] // 2] = np.arange(6)[:, None, None, None] * 40  # a picture per frame
+    path = video.save_video(frames, tmp_path / "rollout.gif", fps=5)
+    assert path.suffix == ".mp4" and not list(tmp_path.glob(".*"))  # no temporary left
+    back = np.stack(list(iio.imiter(path, plugin="pyav")))
+    assert back.shape == (6, size[0] + size[0] % 2, size[1] + size[1] % 2, 3)
+    # near-lossless: each frame comes back as itself, in order
+    err = np.abs(back[:, : size[0], : size[1]].astype(int) - frames.astype(int))
+    assert np.median(err) <= 2
+
+
+def test_mp4_is_written_from_a_worker_thread(tmp_path):
+    """Encoding runs in this process (no ffmpeg subprocess forked from a thread)."""
+    import threading
+
+    if not video.mp4_available():
+        pytest.skip("PyAV without an H.264 encoder")
+    out = []
+    t = threading.Thread(target=lambda: out.append(video.save_video(_frames(), tmp_path / "w")))
+    t.start()
+    t.join(timeout=60)
+    assert not t.is_alive() and out[0].stat().st_size > 0
 
 
 def test_gif_fallback_is_exact(tmp_path, monkeypatch):
@@ -40,6 +59,8 @@ def test_float_frames_and_bad_input(tmp_path, monkeypatch):
         video.save_video(np.full((3, 8, 8, 3), np.nan), tmp_path / "bad")
     with pytest.raises(ValueError, match="frames must be"):
         video.save_video(np.zeros((8, 8, 3, 2)), tmp_path / "bad")
+    with pytest.raises(ValueError, match="fps must be"):
+        video.save_video(_frames(), tmp_path / "bad", fps=0)
 
 
 def test_to_uint8_has_one_rounding_rule_for_numpy_and_torch():

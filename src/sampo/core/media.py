@@ -1,5 +1,6 @@
 """Frames as pictures: float frames to uint8 (one rounding rule for the whole package), and sample
-rollouts saved as video, mp4 through imageio-ffmpeg when it is installed, else GIF.
+rollouts saved as video: mp4 (H.264 through PyAV, in this process) where PyAV has that encoder,
+else GIF.
 
 Used by ``sample_fn`` callbacks (``run_dir/samples/step_XXXXXXX/``), the tokenizer's decoded
 frames and the evaluation figures.
@@ -7,15 +8,15 @@ frames and the evaluation figures.
 
 from __future__ import annotations
 
-import importlib.util
 import os
 import tempfile
 from pathlib import Path
 
-import imageio.v2 as imageio
 import imageio.v3 as iio
 import numpy as np
 import torch
+
+from sampo.core.video_writer import Encoding, VideoWriter, encoder_available
 
 
 def quantize(x: np.ndarray | torch.Tensor) -> np.ndarray:
@@ -34,7 +35,8 @@ def to_uint8(frames: np.ndarray | torch.Tensor) -> np.ndarray:
 
 
 def mp4_available() -> bool:
-    return importlib.util.find_spec("imageio_ffmpeg") is not None
+    """True where PyAV can encode H.264 (the sample videos' codec)."""
+    return encoder_available(Encoding().vcodec)
 
 
 def _check_frames(frames: np.ndarray) -> np.ndarray:
@@ -57,21 +59,26 @@ def _check_frames(frames: np.ndarray) -> np.ndarray:
 def save_video(frames: np.ndarray, path: str | Path, fps: float = 10.0) -> Path:
     """Write ``frames`` (T, H, W, 3) uint8 (or floats in [0, 1]) to ``path`` atomically.
 
-    The suffix of ``path`` is replaced: ``.mp4`` when imageio-ffmpeg is available, ``.gif``
-    otherwise. Returns the path written.
+    The suffix of ``path`` is replaced: ``.mp4`` where PyAV encodes H.264 (:func:`mp4_available`),
+    ``.gif`` otherwise. Returns the path written.
     """
     frames = _check_frames(frames)
+    if not (np.isfinite(fps) and fps > 0):
+        raise ValueError(f"save_video: fps must be a positive number, got {fps}")
     path = Path(path).with_suffix(".mp4" if mp4_available() else ".gif")
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
     os.close(fd)
     try:
         if path.suffix == ".mp4":
-            # macro_block_size=1 keeps odd frame sizes as they are (libx264 needs even sides:
-            # pad by one pixel when needed).
+            # yuv420p needs even sides: odd ones are padded by one edge pixel
             h, w = frames.shape[1:3]
             frames = np.pad(frames, ((0, 0), (0, h % 2), (0, w % 2), (0, 0)), mode="edge")
-            imageio.mimwrite(tmp, list(frames), format="FFMPEG", fps=fps, macro_block_size=1)
+            writer = VideoWriter(Path(tmp), fps, h + h % 2, w + w % 2)
+            try:
+                writer.add(frames)
+            finally:
+                writer.close()
         else:
             iio.imwrite(tmp, frames, extension=".gif", duration=1000.0 / fps, loop=0)  # ms
         os.replace(tmp, path)

@@ -35,7 +35,7 @@ from tqdm import tqdm
 
 from sampo.core.io import atomic_write_json
 from sampo.data.store import EpisodeStore
-from sampo.data.video_writer import VideoWriter
+from sampo.core.video_writer import VideoWriter
 
 VIDEO_KEY = "observation.image"
 DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"

@@ -3,7 +3,7 @@ the ground truth vs prediction grid (video and PNG strip), and the counterfactua
 paper (Fig. 5: the same history under three action chunks, under the ground truth).
 
 Images are written atomically (PNG bytes rendered in memory, then :mod:`sampo.core.io`); the video
-goes through :func:`sampo.core.media.save_video` (mp4 with imageio-ffmpeg, else GIF).
+goes through :func:`sampo.core.media.save_video` (mp4 through PyAV, else GIF).
 """
 
 from __future__ import annotations
