@@ -65,7 +65,7 @@ def read_actions(path: str | Path, action_dim: int) -> np.ndarray:
 
 def rollout_video(checkpoint, data, out, cfg: RolloutVideoConfig | None = None,
                   actions_file=None) -> dict:  # fmt: skip
-    """Write ``out`` (.mp4, or .gif where PyAV cannot encode H.264) and ``out`` with suffix ``.png``;
+    """Write ``out`` (.mp4; .gif where PyAV cannot encode H.264) and ``out`` with suffix ``.png``;
     returns the summary (paths, per-frame PSNR, clipped actions)."""
     from sampo.control.world_spec import load_world
     from sampo.data.actions import ActionNormalizer

@@ -34,8 +34,8 @@ import numpy as np
 from tqdm import tqdm
 
 from sampo.core.io import atomic_write_json
-from sampo.data.store import EpisodeStore
 from sampo.core.video_writer import VideoWriter
+from sampo.data.store import EpisodeStore
 
 VIDEO_KEY = "observation.image"
 DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
