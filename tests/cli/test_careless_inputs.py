@@ -9,6 +9,7 @@ import math
 
 import pytest
 
+from sampo.cli import main
 from sampo.core.config import ConfigError, check_finite, load_config
 from sampo.data.pusht import CollectConfig
 from sampo.evaluation.context import resolve_device
@@ -86,9 +87,10 @@ def test_rollout_flags_are_checked_against_the_model_and_episode(tmp_path, capsy
     store = write_pusht_store(tmp_path / "data")
     base = ["rollout", str(model), "--data", str(store), "--out", str(tmp_path / "r.mp4")]
     assert "--ode-steps: needs" in one_line_error(capsys, *base, "--ode-steps", "1", "2")
-    assert "entries must be integers >= 1" in one_line_error(
-        capsys, *base, "--ode-steps", "0", "0", "0", "0"
-    )
+    with pytest.raises(SystemExit) as exit_:  # a usage error of the parser, as for any flag
+        main([*base, "--ode-steps", "0", "0", "0", "0"])
+    assert exit_.value.code == 2
+    assert "--ode-steps: ODE steps must be >= 1" in capsys.readouterr().err
     for tc in ("0", "500"):
         assert one_line_error(capsys, *base, "--context", tc).startswith(
             "sampo rollout: error: --context: must be in 1 .."
@@ -157,3 +159,24 @@ def test_protocol_typos_fail_before_the_work_that_needs_them(tmp_path, capsys):
         capsys, "import", "video", str(tmp_path / "src"), "--out", str(imp), "--protocol", "nosuch"
     )
     assert not imp.exists()
+
+
+@pytest.mark.parametrize(
+    "command, flag",
+    [("rollout", "--ode-steps"), ("play", "--ode-steps"), ("simulate", "--ode-steps"),
+     ("plan", "--plan-ode-steps")],
+)  # fmt: skip
+def test_every_command_reads_ode_steps_in_both_spellings(command, flag):
+    from sampo.cli import build_parser
+
+    def parsed(*tokens):
+        needs = {"rollout": ["--data", "d", "--out", "o.mp4"], "play": []}
+        argv = [command, *needs.get(command, ["--out", "o"])]
+        args = build_parser().parse_args([*argv, flag, *tokens])
+        return getattr(args, flag[2:].replace("-", "_"))
+
+    assert parsed("4", "4", "3", "3") == parsed("4,4,3,3") == parsed("4,4", "3,3") == [4, 4, 3, 3]
+    assert parsed("model") == []
+    for bad in (["2,x"], ["0,2"], [","]):
+        with pytest.raises(SystemExit):
+            parsed(*bad)

@@ -54,15 +54,37 @@ def inference_overrides(args: argparse.Namespace) -> list[str]:
     return items
 
 
-def add_ode_steps(p: argparse.ArgumentParser) -> None:
-    """``--ode-steps N [N ...]``: ODE steps per scale (None: the model's)."""
-    p.add_argument(
-        "--ode-steps",
-        type=int,
-        nargs="+",
-        metavar="N",
-        help="ODE steps per scale (default: the model's)",
-    )
+def parse_ode_steps(tokens: list[str], flag: str = "--ode-steps") -> list[int]:
+    """ODE steps per scale from ``2 2 2 2``, ``2,2,2,2`` or ``model`` (``[]``: the model's own),
+    the one syntax of every command that takes them."""
+    if tokens in (["model"], [""]):
+        return []
+    try:
+        out = [int(x) for t in tokens for x in t.split(",") if x.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"{flag}: expected e.g. 2 2 2 2, 2,2,2,2 or 'model', got {' '.join(tokens)!r}"
+        ) from None
+    if not out or any(x < 1 for x in out):
+        got = " ".join(tokens)
+        raise argparse.ArgumentTypeError(f"{flag}: ODE steps must be >= 1, got {got!r}")
+    return out
+
+
+class _OdeSteps(argparse.Action):
+    def __call__(self, parser, namespace, values, option_string=None):
+        try:
+            setattr(namespace, self.dest, parse_ode_steps(values, option_string or self.dest))
+        except argparse.ArgumentTypeError as exc:
+            parser.error(str(exc))
+
+
+def add_ode_steps(p: argparse.ArgumentParser, flag: str = "--ode-steps", default=None,
+                  help: str = "ODE steps per scale (default: the model's)") -> None:  # fmt: skip
+    """``--ode-steps N [N ...]``: ODE steps per scale, also written ``N,N,..``; ``model`` (or the
+    flag left out with ``default=None``) keeps the model's own."""
+    p.add_argument(flag, nargs="+", action=_OdeSteps, default=default, metavar="N",
+                   help=f"{help}; written 2 2 2 2 or 2,2,2,2")  # fmt: skip
 
 
 def add_tokenizer(p: argparse.ArgumentParser) -> None:

@@ -13,21 +13,7 @@ from __future__ import annotations
 
 import argparse
 
-from sampo.cli.common import add_checkpoint, add_inference, inference_overrides
-
-
-def _steps_list(text: str) -> list[int]:
-    if text in ("model", ""):
-        return []
-    try:
-        out = [int(x) for x in text.split(",")]
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"expected e.g. 2,2,2,2 or 'model', got {text!r}"
-        ) from None
-    if any(x < 1 for x in out):
-        raise argparse.ArgumentTypeError(f"ODE steps must be >= 1, got {text!r}")
-    return out
+from sampo.cli.common import add_checkpoint, add_inference, add_ode_steps, inference_overrides
 
 
 def _common(p: argparse.ArgumentParser) -> None:
@@ -67,13 +53,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         "pose_pusher, pose_pusher_noise25, pose_pusher_noise60, centroid_pusher, "
                         "random, hold)")  # fmt: skip
     p.add_argument("--chunk", type=int, default=8, help="actions per policy query L (8)")
-    p.add_argument(
-        "--ode-steps",
-        type=_steps_list,
-        default=[],
-        metavar="N,N,..",
-        help="ODE steps per scale of the imagined steps (default: the model's)",
-    )
+    add_ode_steps(p, default=[], help="ODE steps per scale of the imagined steps (default: the "
+                  "model's)")  # fmt: skip
     p.add_argument("--batch", type=int, default=10, help="imagined episodes per batch (10)")
     p.add_argument("--videos", type=int, default=1, help="videos per policy (1)")
     p.add_argument(
@@ -117,13 +98,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--execute", choices=("best", "mean"), default="best",
                    help="execute the best candidate found (default) or the final mean")  # fmt: skip
-    p.add_argument(
-        "--plan-ode-steps",
-        type=_steps_list,
-        default=[2, 2, 2, 2],
-        metavar="N,N,..",
-        help="ODE steps per scale of the planning rollouts (2,2,2,2; 'model')",
-    )
+    add_ode_steps(p, "--plan-ode-steps", default=[2, 2, 2, 2],
+                  help="ODE steps per scale of the planning rollouts (2 2 2 2; 'model': the "
+                       "model's)")  # fmt: skip
     p.add_argument("--oracle-samples", type=int, default=32, help="oracle candidates (32)")
     p.add_argument("--oracle-iterations", type=int, default=2, help="oracle iterations (2)")
     p.add_argument(
