@@ -76,6 +76,18 @@ def test_train_command_writes_a_loadable_model_with_its_tokenizer(world, capsys)
     assert saved["status"] == "completed" and saved["step"] == 4
 
 
+def test_quiet_turns_the_progress_bar_off(world, capsys):
+    tiny = [o for o in TINY if o != "train.progress=false"]
+    tiny += ["train.steps=2", "train.eval_every=0", "train.sample_every=0"]
+    for quiet in (False, True):
+        run = world / ("quiet" if quiet else "bar")
+        rc = main(["train", "--data", str(world / "data"), "--tokenizer", str(world / "tok"),
+                   "--cache", str(world / "latents"), "--out", str(run), *tiny,
+                   *(["--quiet"] if quiet else [])])  # fmt: skip
+        assert rc == 0
+        assert ("train:" in capsys.readouterr().err) != quiet
+
+
 def test_a_runs_own_config_yaml_serves_as_the_preset_of_a_new_run(world):
     run = world / "run-cache"  # written by the test above (module-scoped fixture)
     if not (run / "config.yaml").exists():

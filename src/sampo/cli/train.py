@@ -34,6 +34,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="start from the weights of this saved world model, run directory or "
         "pretrained:NAME (fine-tuning; every tensor must match the run's network)",
     )
+    p.add_argument("--quiet", action="store_true", help="no progress bar (train.progress=false)")
     p.set_defaults(func=cmd_train)
 
     d = sub.add_parser(
@@ -61,6 +62,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="DIR",
         help="latent cache of the model's tokenizer and --data (else frames are encoded)",
     )
+    d.add_argument("--quiet", action="store_true", help="no progress bar (train.progress=false)")
     d.set_defaults(func=cmd_distill)
 
 
@@ -69,6 +71,8 @@ def cmd_train(args: argparse.Namespace) -> int:
 
     require(args, "data", "out")
     cfg = load_world_config(args.preset, args.overrides)
+    if args.quiet:
+        cfg.train.progress = False
     init = None
     if args.init:
         from sampo.control.pretrained import CARD_FILE, load_shipped, resolve_checkpoint
@@ -105,6 +109,8 @@ def cmd_distill(args: argparse.Namespace) -> int:
         overrides.insert(0, args.model)
         args.model = None
     cfg = load_distill_config(args.preset, overrides)
+    if args.quiet:
+        cfg.train.progress = False
     model = resolve_checkpoint(args.model)
     result = distill_world_model(model, args.data, args.out, cfg, cache=args.latents)
     print(json.dumps({"status": result.status, "step": result.step,
