@@ -180,3 +180,15 @@ def test_every_command_reads_ode_steps_in_both_spellings(command, flag):
     for bad in (["2,x"], ["0,2"], [","]):
         with pytest.raises(SystemExit):
             parsed(*bad)
+
+
+def test_eval_refuses_repeated_seeds_and_short_runs_say_how_to_warm_up(tmp_path, capsys):
+    model = save_pusht_checkpoint(tmp_path / "m")
+    store = write_pusht_store(tmp_path / "data")
+    line = one_line_error(capsys, "eval", str(model), "--data", str(store), "--out",
+                          str(tmp_path / "ev"), "--seeds", "0", "0")  # fmt: skip
+    assert "--seeds: need distinct seeds" in line and not (tmp_path / "ev").exists()
+    from sampo.world.train_config import load_world_config
+
+    with pytest.raises(ConfigError, match=r"set train.warmup_steps=0"):
+        load_world_config(None, ["train.steps=2"])  # the default warm-up is longer

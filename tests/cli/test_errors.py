@@ -229,6 +229,13 @@ def test_a_split_listing_a_missing_episode_is_refused(capsys, store):
     assert "field 'splits': split 'train' lists episode(s) [9]" in line
 
 
+@pytest.mark.parametrize("edit", [lambda d: drop(d, "splits"), lambda d: d.update(splits={})])
+def test_a_finished_store_without_splits_is_refused_at_open(capsys, store, edit):
+    edit_json(store / "meta.json", edit)
+    line = one_error(capsys, "info", store)
+    assert "meta.json: field 'splits': missing or empty" in line
+
+
 def test_a_meta_json_without_episodes_names_the_missing_key(capsys, store):
     edit_json(store / "meta.json", lambda d: drop(d, "episodes"))
     assert "missing field(s) ['episodes']" in one_error(capsys, "info", store)

@@ -87,6 +87,9 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
     if args.batch_size < 1:
         raise ValueError("--batch-size must be >= 1")
+    seeds = args.seeds or []
+    if len(set(seeds)) != len(seeds) or any(x < 0 for x in seeds):
+        raise ValueError(f"--seeds: need distinct seeds >= 0 (the ± is over seeds), got {seeds}")
     options = EvalOptions(
         device=args.device,
         dtype=args.dtype,

@@ -99,6 +99,9 @@ class DatasetMeta:
             if not e.name or e.name in (".", "..") or "/" in e.name or "\\" in e.name:
                 raise bad(f"episodes[{k}].name", f"must be a folder name, got {e.name!r}")
             seen.add(e.index)
+        if self.complete and self.episodes and not self.splits:
+            raise bad("splits", "missing or empty: a finished store assigns its episodes to "
+                      "splits (train / val / test lists of episode indices)")  # fmt: skip
         for split, ids in self.splits.items():
             missing = sorted(set(ids) - seen)
             if missing:

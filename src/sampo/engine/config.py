@@ -96,7 +96,8 @@ class TrainConfig:
                 raise ConfigError(f"train.{name}: must be >= 0, got {getattr(self, name)}")
         if self.warmup_steps > self.steps:
             raise ConfigError(
-                f"train.warmup_steps ({self.warmup_steps}) > train.steps ({self.steps})"
+                f"train.warmup_steps ({self.warmup_steps}) > train.steps ({self.steps}); for a "
+                f"short run set train.warmup_steps=0 (or train.warmup_frac=0.1 with it)"
             )
         if not 0.0 <= self.warmup_frac < 1.0:
             raise ConfigError(f"train.warmup_frac: must be in [0, 1), got {self.warmup_frac}")
