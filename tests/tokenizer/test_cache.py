@@ -149,3 +149,25 @@ def test_encode_command_line(tokenizer, pusht_store, tmp_path, capsys):
         out, tokenizer=Tokenizer.from_pretrained(tmp_path / "tok"), store=pusht_store
     )
     assert len(cache) == len(pusht_store)
+
+
+def test_the_cache_of_another_dataset_is_kept_unless_forced(tokenizer, pusht_store, tmp_path):
+    """A wrong --data or --out must not delete another dataset's cache (careless report 8)."""
+    other = tmp_path / "other"
+    shutil.copytree(pusht_store.root, other)
+    meta = json.loads((other / "meta.json").read_text())
+    meta["splits"]["train"] = meta["splits"]["train"][:-1]  # another dataset: other fingerprint
+    (other / "meta.json").write_text(json.dumps(meta))
+    other_store = EpisodeStore.open(other)
+    assert other_store.fingerprint() != pusht_store.fingerprint()
+    out = tmp_path / "latents"
+    encode_dataset(tokenizer, pusht_store, out, progress=False)
+    files = sorted((out / "episodes").glob("*.npy"))
+    with pytest.raises(ValueError, match=r"field 'data_dir': this is the latent cache of another"):
+        encode_dataset(tokenizer, other_store, out, progress=False)
+    assert sorted((out / "episodes").glob("*.npy")) == files  # nothing deleted
+    LatentCache.open(out, tokenizer=tokenizer, store=pusht_store)  # still the first one's cache
+    with pytest.raises(StaleCacheError, match="the latent cache of another dataset"):
+        LatentCache.open(out, tokenizer=tokenizer, store=other_store)  # train --cache's message
+    forced = encode_dataset(tokenizer, other_store, out, progress=False, force=True)
+    assert forced.data_fingerprint == other_store.fingerprint()

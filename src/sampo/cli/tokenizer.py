@@ -40,11 +40,14 @@ def register(sub: argparse._SubParsersAction) -> None:
         description="Write the normalised base latent f^0 of every frame of --data (float16, "
         "memory-mapped, one file per episode) to --out, so world-model training never runs the "
         "encoder. The cache records the tokenizer and dataset fingerprints and is refused when "
-        "either changes; rerunning rebuilds a stale cache and resumes an interrupted one.",
+        "either changes; rerunning rebuilds a stale cache and resumes an interrupted one. The "
+        "cache of another dataset directory is refused unless --force.",
     )
     add_common(p)
     add_tokenizer(p)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--force", action="store_true",
+                   help="replace OUT even where it caches another dataset")  # fmt: skip
     p.set_defaults(func=cmd_encode)
 
 
@@ -84,7 +87,8 @@ def cmd_encode(args: argparse.Namespace) -> int:
     tokenizer = Tokenizer.from_pretrained(args.tokenizer, device=cfg.device)
     store = EpisodeStore.open(args.data)
     with torch.inference_mode():
-        cache = encode_dataset(tokenizer, store, args.out, cfg.batch_size, progress=not args.quiet)
+        cache = encode_dataset(tokenizer, store, args.out, cfg.batch_size,
+                               progress=not args.quiet, force=args.force)  # fmt: skip
     h = cache.header
     rate = h.get("frames_per_second")
     print(

@@ -85,11 +85,14 @@ def encode_dataset(
     out: str | Path,
     batch_size: int = 256,
     progress: bool = True,
+    force: bool = False,
 ) -> LatentCache:
     """``sampo encode``: write f^0 of every frame of ``store`` to the cache at ``out``.
 
     An existing cache of the same tokenizer and dataset is completed (resumed) or returned as is;
-    one of another tokenizer or dataset is deleted and rebuilt.
+    one of another tokenizer, or of this dataset's directory since changed, is deleted and rebuilt.
+    The cache of another dataset directory is refused (a wrong ``--data`` or ``--out``) unless
+    ``force``: it would be lost.
     """
     out = Path(out)
     tokenizer = tokenizer.eval()
@@ -107,6 +110,12 @@ def encode_dataset(
         )
         if same and prev.get("complete"):
             return LatentCache.open(out, tokenizer=tokenizer, store=store)
+        other = prev.get("data_dir")
+        if not same and not force and other and other != header["data_dir"]:
+            raise ValueError(
+                f"{old}: field 'data_dir': this is the latent cache of another dataset ({other}), "
+                f"not of {header['data_dir']}; choose another --out, or pass --force to replace it"
+            )
         if not same:
             msg = f"{out}: cache built by another tokenizer or from other data; rebuilding it"
             (tqdm.write if progress else print)(msg)
@@ -196,6 +205,13 @@ class LatentCache:
             raise StaleCacheError(
                 f"{path}: built by tokenizer {header['tokenizer_fingerprint']}, not by the given "
                 f"tokenizer {want_tok}; rerun `sampo encode` with this tokenizer"
+            )
+        other = header.get("data_dir")
+        here = str(Path(store.root).resolve()) if store is not None else None
+        if want_data is not None and header["data_fingerprint"] != want_data and other != here:
+            raise StaleCacheError(
+                f"{path}: the latent cache of another dataset ({other}), not of {here}; pass "
+                f"the --cache of this dataset, or build one with `sampo encode`"
             )
         if want_data is not None and header["data_fingerprint"] != want_data:
             raise StaleCacheError(
