@@ -98,3 +98,25 @@ def test_the_command_line_gives_one_line_and_exit_code_2(world, tmp_path):
     assert len(lines) == 1 and lines[0].startswith("sampo train-tokenizer: error: ")
     assert f"PID {holder.pid}" in lines[0] and str(out) in lines[0]
     assert not out.exists()  # the holder created it, and nothing else was written there
+
+
+def test_sigterm_releases_the_lock_and_the_rerun_resumes(tmp_path):
+    """A terminated `sampo collect` says so and leaves no stale lock (careless report 31)."""
+    import signal
+    import time
+
+    out = tmp_path / "data"
+    env = {**os.environ, "PYTHONPATH": f"{SRC}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"}
+    cmd = [sys.executable, "-m", "sampo.cli", "collect", "pusht", "--out", str(out),
+           "--episodes", "30", "--steps", "10", "--workers", "0"]  # fmt: skip
+    proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True, env=env)
+    deadline = time.time() + 120
+    while not list(out.glob("episodes/*/episode.json")) and time.time() < deadline:
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGTERM)
+    err = proc.communicate(timeout=60)[1]
+    assert proc.returncode == 143, err
+    assert "sampo collect: terminated (SIGTERM)" in err and not (out / LOCK_FILE).exists()
+    rerun = subprocess.run(cmd, capture_output=True, text=True, env=env)
+    assert rerun.returncode == 0 and "stale lock" not in rerun.stderr, rerun.stderr
+    assert len(list(out.glob("episodes/*/episode.json"))) == 30

@@ -15,7 +15,9 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import signal
 import sys
+import threading
 import warnings
 
 from sampo import __version__
@@ -104,12 +106,28 @@ def main(argv: list[str] | None = None) -> int:
             return 1
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM outside a training loop (which checkpoints on its own, sampo.engine.signals): it
+    unwinds like Ctrl-C, so directory locks are released and atomic writes left whole."""
+
+
+def _on_sigterm(signum, frame) -> None:
+    raise Terminated()
+
+
 def _run(args: argparse.Namespace) -> int:
+    old = None
+    if threading.current_thread() is threading.main_thread():
+        old = signal.signal(signal.SIGTERM, _on_sigterm)
     try:
         return int(args.func(args) or 0)
-    except KeyboardInterrupt:
-        print(f"sampo {args.command}: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:
+        why = "terminated (SIGTERM)" if isinstance(exc, Terminated) else "interrupted"
+        print(f"sampo {args.command}: {why}; rerun the same command to resume", file=sys.stderr)
+        return 143 if isinstance(exc, Terminated) else 130
+    finally:
+        if old is not None:
+            signal.signal(signal.SIGTERM, old)
 
 
 if __name__ == "__main__":
