@@ -320,6 +320,8 @@ def export_lerobot(
             "video_path": VIDEO_PATH,
             "features": features,
         }
+        if m.noop_action is not None:  # a_∅ and its provenance, read back by `sampo import`
+            info["sampo"] = {"noop_action": list(m.noop_action), "noop_source": m.noop_source}
         atomic_write_json(tmp / "meta" / "info.json", info)
         atomic_write_json(tmp / "meta" / "stats.json", stats)
         os.rename(tmp, dst)

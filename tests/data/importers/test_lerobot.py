@@ -297,5 +297,26 @@ def test_export_then_import_round_trip(tmp_path, vcodec):
         np.testing.assert_array_equal(ep.state, state)
         assert psnr(ep.frames, frames) > 32  # up to the codec
         assert ep.instruction == f"task {i % 2}"
+    # a_∅ keeps its value and provenance (not re-estimated from the decoded frames)
+    assert info["sampo"] == {"noop_action": [0.0] * 3, "noop_source": "explicit"}
+    assert back.meta.noop_action == [0.0] * 3 and back.meta.noop_source == "explicit"
     with pytest.raises(ValueError, match="already exists"):
         export_lerobot(tmp_path / "store", tmp_path / "lr", opts, progress=False)
+
+
+def test_a_recorded_noop_of_the_wrong_size_names_the_field(tmp_path):
+    make_store(tmp_path / "store", n=2)
+    export_lerobot(tmp_path / "store", tmp_path / "lr", ExportOptions(vcodec="libx264"),
+                   progress=False)  # fmt: skip
+    info_path = tmp_path / "lr/meta/info.json"
+    info = json.loads(info_path.read_text())
+    info["sampo"]["noop_action"] = [0.0, 0.0]
+    info_path.write_text(json.dumps(info))
+    with pytest.raises(ValueError, match=r"info.json: field 'sampo.noop_action': needs 3"):
+        import_dataset("lerobot", tmp_path / "lr", tmp_path / "back", progress=False)
+    # --noop still wins over what the source records
+    info["sampo"]["noop_action"] = [9.0, 9.0, 9.0]
+    info_path.write_text(json.dumps(info))
+    opts = ImportOptions(noop=[0.5, 0.5, 0.5])
+    import_dataset("lerobot", tmp_path / "lr", tmp_path / "b2", opts, progress=False)
+    assert EpisodeStore.open(tmp_path / "b2").meta.noop_action == [0.5] * 3

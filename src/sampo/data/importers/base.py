@@ -94,6 +94,10 @@ class SourceInfo:
     cameras: list[str] = field(default_factory=list)
     camera: str | None = None  # the view imported
     info: dict[str, Any] = field(default_factory=dict)  # format-specific facts for meta.info
+    # a_∅ the source records with its provenance ("explicit" | "estimated"): sampo's own LeRobot
+    # export; used unless --noop or --relative-to say otherwise
+    noop: list[float] | None = None
+    noop_source: str | None = None
 
 
 @dataclass
@@ -215,7 +219,7 @@ def run_import(importer: Importer, out: str | Path, progress: bool = True) -> di
     finally:
         bar.close()
         importer.close()
-    finalize_import(out, meta, records, refs, opts)
+    finalize_import(out, meta, records, refs, opts, src_info)
     summary = dataset_summary(EpisodeStore.open(out))
     seconds = time.time() - t0
     summary["import_seconds"] = round(seconds, 2)

@@ -30,6 +30,7 @@ def finalize_import(
     records: list[EpisodeRecord],
     refs: list[EpisodeRef],
     opts: ImportOptions,
+    src_info=None,
 ) -> DatasetMeta:
     """Bounds, a_∅, statistics and splits of the written episodes; marks the store complete."""
     meta.episodes = records
@@ -49,6 +50,10 @@ def finalize_import(
             noop = np.zeros(meta.action_dim, dtype=np.float32)
             meta.noop_source = "explicit"
             a_info["noop"] = f"zero: commanding the current {opts.relative_to} holds still"
+        elif getattr(src_info, "noop", None) is not None:
+            noop = np.asarray(src_info.noop, dtype=np.float32)
+            meta.noop_source = src_info.noop_source
+            a_info["noop"] = f"{src_info.noop_source}, as the source records it"
         else:
             noop = estimate_noop(
                 ((np.asarray(e.frames), np.asarray(e.actions)) for e in eps),

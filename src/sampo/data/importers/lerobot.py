@@ -121,7 +121,10 @@ class LeRobotImporter(Importer):
             and f.get("dtype", "").startswith("float")
             and len(f.get("shape", [])) == 1
         ]
+        noop, noop_source = self._recorded_noop(adim)
         return SourceInfo(
+            noop=noop,
+            noop_source=noop_source,
             source=f"LeRobotDataset {self.version} ({self.meta.get('robot_type') or 'robot'})",
             fps=float(self.meta["fps"]),
             action_dim=adim,
@@ -135,6 +138,26 @@ class LeRobotImporter(Importer):
                 "action_key": self.action_key,
             },
         )
+
+    def _recorded_noop(self, adim: int) -> tuple[list[float] | None, str | None]:
+        """a_∅ of a dataset written by ``sampo export lerobot`` (info.json ``sampo``), for the
+        default action key only."""
+        rec = self.meta.get("sampo")
+        if self.action_key != "action" or not isinstance(rec, dict) or "noop_action" not in rec:
+            return None, None
+        noop, source = rec["noop_action"], rec.get("noop_source")
+        ok = isinstance(noop, list) and len(noop) == adim
+        if not ok or not all(isinstance(x, (int, float)) and np.isfinite(x) for x in noop):
+            raise ValueError(
+                f"{self.info_path}: field 'sampo.noop_action': needs {adim} finite numbers "
+                f"(the action dimension), got {noop!r}"
+            )
+        if source not in ("explicit", "estimated"):
+            raise ValueError(
+                f"{self.info_path}: field 'sampo.noop_source': must be 'explicit' or 'estimated', "
+                f"got {source!r}"
+            )
+        return [float(x) for x in noop], source
 
     def _split_of(self) -> dict[int, str]:
         out = {}
