@@ -91,6 +91,9 @@ def test_rollout_flags_are_checked_against_the_model_and_episode(tmp_path, capsy
         main([*base, "--ode-steps", "0", "0", "0", "0"])
     assert exit_.value.code == 2
     assert "--ode-steps: ODE steps must be >= 1" in capsys.readouterr().err
+    for bad_out in (tmp_path / "r.avi", tmp_path):  # another container, or a directory
+        line = one_line_error(capsys, *base[:-1], str(bad_out))
+        assert "give a file name ending in .mp4" in line and not (tmp_path / "r.mp4").exists()
     for tc in ("0", "500"):
         assert one_line_error(capsys, *base, "--context", tc).startswith(
             "sampo rollout: error: --context: must be in 1 .."

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
 
 from sampo.cli.common import add_checkpoint, add_inference, add_ode_steps, inference_overrides
 
@@ -44,6 +45,12 @@ def cmd_rollout(args: argparse.Namespace) -> int:
     from sampo.control.pretrained import resolve_checkpoint
 
     inference = inference_overrides(args)
+    out = Path(args.out)
+    if out.suffix.lower() not in ("", ".mp4", ".gif") or out.is_dir():
+        raise ValueError(
+            f"--out {args.out}: writes OUT.mp4 (OUT.gif without an H.264 encoder) and OUT.png; "
+            "give a file name ending in .mp4"
+        )
     ckpt = resolve_checkpoint(args.checkpoint)
     cfg = RolloutVideoConfig(inference=inference,
         episode=args.episode, start=args.start, steps=args.steps, context=args.context,

@@ -129,7 +129,8 @@ def _tasks_table(tasks: list[str]):
 def export_lerobot(
     src: str | Path, dst: str | Path, opts: ExportOptions | None = None, progress: bool = True
 ) -> dict[str, Any]:
-    """Write the store ``src`` as a LeRobotDataset v3.0 at ``dst`` (which must not exist)."""
+    """Write the store ``src`` as a LeRobotDataset v3.0 at ``dst`` (which must not exist, or be
+    an empty directory, and must not lie inside ``src``)."""
     import pyarrow as pa
     import pyarrow.parquet as pq
 
@@ -137,8 +138,11 @@ def export_lerobot(
     opts.validate()
     store = EpisodeStore.open(src)
     dst = Path(dst)
-    if dst.exists():
+    empty_dir = dst.is_dir() and not any(dst.iterdir())
+    if dst.exists() and not empty_dir:
         raise ValueError(f"{dst}: already exists; choose another --out or delete it")
+    if dst.resolve().is_relative_to(Path(store.root).resolve()):
+        raise ValueError(f"--out {dst}: lies inside the store {store.root}; choose another --out")
     m, fps = store.meta, _fps(store)
     H, W = int(m.image_shape[0]), int(m.image_shape[1])
     dst.parent.mkdir(parents=True, exist_ok=True)
@@ -324,6 +328,8 @@ def export_lerobot(
             info["sampo"] = {"noop_action": list(m.noop_action), "noop_source": m.noop_source}
         atomic_write_json(tmp / "meta" / "info.json", info)
         atomic_write_json(tmp / "meta" / "stats.json", stats)
+        if empty_dir:
+            dst.rmdir()
         os.rename(tmp, dst)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)

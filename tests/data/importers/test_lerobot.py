@@ -314,6 +314,13 @@ def test_a_recorded_noop_of_the_wrong_size_names_the_field(tmp_path):
     info_path.write_text(json.dumps(info))
     with pytest.raises(ValueError, match=r"info.json: field 'sampo.noop_action': needs 3"):
         import_dataset("lerobot", tmp_path / "lr", tmp_path / "back", progress=False)
+    # an empty directory is a fine --out; a folder inside the store is not
+    (tmp_path / "empty").mkdir()
+    export_lerobot(tmp_path / "store", tmp_path / "empty", ExportOptions(vcodec="libx264"),
+                   progress=False)  # fmt: skip
+    assert (tmp_path / "empty/meta/info.json").is_file()
+    with pytest.raises(ValueError, match="lies inside the store"):
+        export_lerobot(tmp_path / "store", tmp_path / "store/sub", progress=False)
     # --noop still wins over what the source records
     info["sampo"]["noop_action"] = [9.0, 9.0, 9.0]
     info_path.write_text(json.dumps(info))
