@@ -195,3 +195,16 @@ def test_eval_refuses_repeated_seeds_and_short_runs_say_how_to_warm_up(tmp_path,
 
     with pytest.raises(ConfigError, match=r"set train.warmup_steps=0"):
         load_world_config(None, ["train.steps=2"])  # the default warm-up is longer
+
+
+def test_usage_errors_name_the_command_and_what_is_missing(tmp_path, capsys):
+    line = one_line_error(capsys, "eval", "--data", str(tmp_path), "--out", str(tmp_path / "ev"))
+    assert line.startswith("sampo eval: error: CHECKPOINT: give the world model")
+    cases = [(["quickstart", "--out", str(tmp_path / "q"), "train.steps=2"], "quickstart"),
+             (["collect", "pusht", "--out", str(tmp_path / "c"), "steps"], "collect")]  # fmt: skip
+    for argv, prog in cases:
+        with pytest.raises(SystemExit):
+            main(argv)
+        err = capsys.readouterr().err
+        assert f"sampo {prog}: error: unrecognized arguments:" in err, err
+    assert not list(tmp_path.iterdir())

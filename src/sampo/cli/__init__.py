@@ -76,8 +76,10 @@ def main(argv: list[str] | None = None) -> int:
     stray = [x for x in extra if x.startswith("-") or "=" not in x]
     # config overrides, or the model.KEY=VALUE inference options of the commands that load a model
     target = next((k for k in ("overrides", "inference") if hasattr(args, k)), None)
-    if stray or (extra and target is None):
-        parser.error(f"unrecognized arguments: {' '.join(stray or extra)}")
+    if stray or (extra and target is None):  # named by the command's own parser
+        commands = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+        own = commands.choices.get(getattr(args, "command", None), parser)
+        own.error(f"unrecognized arguments: {' '.join(stray or extra)}")
     if extra:
         setattr(args, target, list(getattr(args, target) or []) + extra)
     if not getattr(args, "func", None):

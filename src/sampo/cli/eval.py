@@ -27,6 +27,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "checkpoint",
+        nargs="?",  # required, checked in cmd_eval: argparse's message would list key=value too
         metavar="CHECKPOINT",
         help="saved world model, run directory or pretrained:NAME (a shipped model)",
     )
@@ -85,6 +86,11 @@ def cmd_eval(args: argparse.Namespace) -> int:
     from sampo.evaluation.evaluate import EvalOptions, evaluate
     from sampo.evaluation.report import DESCRIPTIONS, METRIC_KEYS
 
+    if args.checkpoint is None or "=" in args.checkpoint:
+        raise ValueError(
+            "CHECKPOINT: give the world model to evaluate (a saved model, a run directory or "
+            "pretrained:pusht) before any key=value"
+        )
     if args.batch_size < 1:
         raise ValueError("--batch-size must be >= 1")
     seeds = args.seeds or []
