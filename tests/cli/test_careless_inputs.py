@@ -208,3 +208,35 @@ def test_usage_errors_name_the_command_and_what_is_missing(tmp_path, capsys):
         err = capsys.readouterr().err
         assert f"sampo {prog}: error: unrecognized arguments:" in err, err
     assert not list(tmp_path.iterdir())
+
+
+def test_bad_source_values_name_the_flag_file_or_field(tmp_path, capsys):
+    """Careless report 18-19: each error names what is wrong, not a later consequence."""
+    import json
+
+    import numpy as np
+
+    store = write_pusht_store(tmp_path / "data", episodes=2, steps=4)
+    lr = tmp_path / "lr"
+    assert main(["export", "lerobot", str(store), "--out", str(lr), "--vcodec", "libx264"]) == 0
+    info = json.loads((lr / "meta/info.json").read_text())
+    (lr / "meta/info.json").write_text(json.dumps({**info, "fps": "abc"}))
+    line = one_line_error(capsys, "import", "lerobot", str(lr), "--out", str(tmp_path / "i1"))
+    assert "info.json: field 'fps': must be a positive number, got 'abc'" in line
+    fake = tmp_path / "v.mp4"
+    fake.write_text("not a video")
+    line = one_line_error(capsys, "import", "video", str(fake), "--out", str(tmp_path / "i2"))
+    assert "v.mp4: not a readable video" in line
+    line = one_line_error(capsys, "import", "video", str(fake), "--out", str(tmp_path / "i3"),
+                          "--fps", "nan")  # fmt: skip
+    assert "--fps must be a positive number, got nan" in line
+    line = one_line_error(capsys, "collect", "pusht", "--out", str(tmp_path / "c"), "--episodes",
+                          "1", "max_command=-5")  # fmt: skip
+    assert "max_command: must be > 0" in line
+    np.save(tmp_path / "a.npy", np.array([["a", "b"]]))
+    model = save_pusht_checkpoint(tmp_path / "m")
+    out = str(tmp_path / "r.mp4")
+    line = one_line_error(capsys, "rollout", str(model), "--data", str(store), "--out", out,
+                          "--actions", str(tmp_path / "a.npy"))  # fmt: skip
+    assert "a.npy: actions must be numbers" in line
+    assert not any((tmp_path / n).exists() for n in ("i1", "i2", "i3", "c", "r.mp4"))

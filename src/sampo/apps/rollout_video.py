@@ -55,6 +55,8 @@ def read_actions(path: str | Path, action_dim: int) -> np.ndarray:
         if isinstance(exc, ValueError) and str(exc).startswith(str(path)):
             raise
         raise ValueError(f"{path}: unreadable actions ({exc})") from None
+    if not np.issubdtype(np.asarray(a).dtype, np.number) or np.asarray(a).dtype == bool:
+        raise ValueError(f"{path}: actions must be numbers, got dtype {np.asarray(a).dtype}")
     a = np.asarray(a, dtype=np.float32)
     if a.ndim != 2 or a.shape[1] != action_dim or len(a) == 0:
         raise ValueError(f"{path}: actions must have shape (K, {action_dim}), got {a.shape}")

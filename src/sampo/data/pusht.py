@@ -77,6 +77,10 @@ class CollectConfig:
             raise ConfigError("episodes and steps must be >= 1")
         if self.image_size < 8:
             raise ConfigError(f"image_size must be >= 8, got {self.image_size}")
+        if not self.max_command > 0:
+            raise ConfigError(
+                f"max_command: must be > 0 (simulator pixels), got {self.max_command}"
+            )
         if not 1 <= self.segment_min <= self.segment_max:
             raise ConfigError("need 1 <= segment_min <= segment_max")
         w = asdict(self.weights)

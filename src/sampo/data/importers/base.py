@@ -19,6 +19,7 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import json
+import math
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -74,8 +75,8 @@ class ImportOptions:
             raise ValueError(f"--limit must be >= 1, got {self.limit}")
         if self.max_length is not None and self.max_length < 2:
             raise ValueError(f"--max-length must be >= 2, got {self.max_length}")
-        if self.fps is not None and self.fps <= 0:
-            raise ValueError(f"--fps must be positive, got {self.fps}")
+        if self.fps is not None and not (math.isfinite(self.fps) and self.fps > 0):
+            raise ValueError(f"--fps must be a positive number, got {self.fps}")
         if self.action_dim is not None and self.action_dim < 1:
             raise ValueError(f"--action-dim must be >= 1, got {self.action_dim}")
         if self.split is not None and self.split not in ("train", "val", "test"):

@@ -89,6 +89,11 @@ class LeRobotImporter(Importer):
         for key in ("fps", "features", "data_path"):
             if key not in self.meta:
                 raise ValueError(f"{self.info_path}: missing field {key!r}")
+        fps = self.meta["fps"]
+        if isinstance(fps, bool) or not isinstance(fps, (int, float)) or not 0 < fps < float("inf"):
+            raise ValueError(
+                f"{self.info_path}: field 'fps': must be a positive number, got {fps!r}"
+            )
         self.features: dict = self.meta["features"]
         self._table_cache: tuple[Path, object] | None = None
 

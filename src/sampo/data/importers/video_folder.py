@@ -82,9 +82,12 @@ class VideoFolderImporter(Importer):
         if fps is None and videos:
             import av
 
-            with av.open(str(videos[0])) as c:
-                rate = c.streams.video[0].average_rate if c.streams.video else None
-                fps = float(rate) if rate else None
+            try:
+                with av.open(str(videos[0])) as c:
+                    rate = c.streams.video[0].average_rate if c.streams.video else None
+                    fps = float(rate) if rate else None
+            except (av.error.FFmpegError, OSError) as exc:
+                raise ValueError(f"{videos[0]}: not a readable video ({exc})") from None
         return SourceInfo(
             source="video folder" + (" (image sequences)" if seqs else ""),
             fps=float(fps or 17.0),
