@@ -240,3 +240,9 @@ def test_bad_source_values_name_the_flag_file_or_field(tmp_path, capsys):
                           "--actions", str(tmp_path / "a.npy"))  # fmt: skip
     assert "a.npy: actions must be numbers" in line
     assert not any((tmp_path / n).exists() for n in ("i1", "i2", "i3", "c", "r.mp4"))
+
+
+def test_a_file_is_not_a_dataset_directory(tmp_path, capsys):
+    path = tmp_path / "afile"
+    path.write_text("x")
+    assert "afile: is a file, not a dataset directory" in one_line_error(capsys, "info", str(path))

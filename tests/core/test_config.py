@@ -48,6 +48,13 @@ def test_bad_overrides_name_the_key(override, key):
         load_config(Outer, overrides=[override])
 
 
+def test_a_far_typo_lists_the_keys_and_a_scalar_for_a_list_says_so():
+    with pytest.raises(ConfigError, match=r"'inner.zzz'.*the keys of inner: names, rate$"):
+        load_config(Outer, overrides=["inner.zzz=1"])
+    with pytest.raises(ConfigError, match=r"'inner.names': must be a list, written \[a,b,...\]"):
+        load_config(Outer, overrides=["inner.names=abc"])
+
+
 def test_bad_preset_and_validation(tmp_path):
     bad = tmp_path / "bad.yaml"
     bad.write_text("steps: [1, 2\n")
@@ -55,6 +62,8 @@ def test_bad_preset_and_validation(tmp_path):
         load_config(Outer, preset=str(bad))
     with pytest.raises(ConfigError, match="unknown preset"):
         load_config(Outer, preset="no-such-preset")
+    with pytest.raises(ConfigError, match=r"--preset .*nosuch.yaml: file not found"):
+        load_config(Outer, preset=str(tmp_path / "nosuch.yaml"))
     with pytest.raises(ConfigError, match="mode must be"):
         load_config(Outer, overrides=["mode=medium"])
     with pytest.raises(ConfigError, match="key=value"):

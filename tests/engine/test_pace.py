@@ -112,7 +112,8 @@ def test_a_budgeted_run_trains_on_the_faster_count_and_says_it_is_short(
         tr = Trainer(LossFunction(make_model(), loss_on_a_busy_machine), RegressionData(),
                      tmp_path, cfg)  # fmt: skip
         tr.clock = lambda: now[0]
-        result = tr.fit()
+        with pytest.warns(UserWarning, match="about 22 of the planned 1000 steps") as caught:
+            result = tr.fit()
         assert torch.get_num_threads() == 2  # put back after the run
     finally:
         torch.set_num_threads(before)
@@ -125,5 +126,6 @@ def test_a_budgeted_run_trains_on_the_faster_count_and_says_it_is_short(
     assert result.step == 22  # 4 x 3 s + 3 x 1 s + 15 x 1 s = 30 s
     (budget,) = read_log(tmp_path, kind="budget")
     assert (budget["planned_steps"], budget["projected_steps"]) == (1000, 22)
-    err = capsys.readouterr().err
-    assert "CPU threads: 1" in err and "about 22 of the planned 1000 steps" in err
+    assert "CPU threads: 1" in capsys.readouterr().err
+    # a warning (the CLI prints "sampo CMD: warning: ..."), not a second "[sampo] warning" prefix
+    assert str(caught[0].message).startswith("time budget 0.5 min")

@@ -21,8 +21,8 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 import yaml
-from omegaconf import OmegaConf
-from omegaconf.errors import OmegaConfBaseException
+from omegaconf import DictConfig, OmegaConf
+from omegaconf.errors import ConfigKeyError, OmegaConfBaseException
 
 T = TypeVar("T")
 
@@ -42,7 +42,9 @@ def list_presets() -> list[str]:
 
 def _preset_path(preset: str) -> Path:
     path = Path(preset)
-    if path.suffix in (".yaml", ".yml") and path.exists():
+    if path.suffix in (".yaml", ".yml"):
+        if not path.is_file():
+            raise ConfigError(f"--preset {preset}: file not found")
         return path
     shipped = preset_dir() / f"{preset}.yaml"
     if not shipped.exists():
@@ -76,9 +78,16 @@ def read_preset(preset: str, section: str | None = None) -> dict[str, Any]:
     return data
 
 
-def _describe(exc: OmegaConfBaseException, origin: str) -> str:
+def _describe(exc: OmegaConfBaseException, origin: str, schema: Any = None) -> str:
     key = getattr(exc, "full_key", None) or getattr(exc, "key", None)
     msg = str(exc).splitlines()[0]
+    if "is not a ListConfig" in msg:  # a scalar where a list belongs
+        msg = "must be a list, written [a,b,...] (e.g. [2,2,2,2])"
+    elif isinstance(exc, ConfigKeyError) and key and schema is not None and "Did you" not in msg:
+        parent = str(key).rpartition(".")[0]
+        node = OmegaConf.select(schema, parent) if parent else schema
+        if isinstance(node, DictConfig):
+            msg += f"; the keys of {parent or 'this config'}: {', '.join(sorted(map(str, node)))}"
     return f"{origin}: config key {key!r}: {msg}" if key else f"{origin}: {msg}"
 
 
@@ -116,7 +125,7 @@ def load_config(
         try:
             merged = OmegaConf.merge(merged, layer)
         except OmegaConfBaseException as exc:
-            raise ConfigError(_describe(exc, origin)) from None
+            raise ConfigError(_describe(exc, origin, schema)) from None
     try:
         obj = OmegaConf.to_object(merged)
     except OmegaConfBaseException as exc:

@@ -137,6 +137,8 @@ def write_meta(root: str | Path, meta: DatasetMeta) -> None:
 
 def read_meta(root: str | Path) -> DatasetMeta:
     path = Path(root) / "meta.json"
+    if Path(root).exists() and not Path(root).is_dir():
+        raise NotADirectoryError(f"{root}: is a file, not a dataset directory")
     if not Path(root).is_dir():
         raise FileNotFoundError(f"{root}: dataset directory not found")
     return DatasetMeta.from_json(read_json(path, "dataset metadata"), where=path)
@@ -188,7 +190,7 @@ class EpisodeStore:
             raise ValueError(
                 f"{root / 'meta.json'}: dataset is incomplete "
                 f"({meta.num_episodes} episodes indexed); "
-                "rerun the command that built it to resume, or open with allow_incomplete=True"
+                "rerun the command that built it (collect / import) to resume it"
             )
         store = cls(root, meta, {})
         bad: dict[int, str] = {}

@@ -101,7 +101,7 @@ class ShortfallCheck:
             return None
         pace = (b.shared - from_time) / (step - from_step)
         message = (
-            f"[sampo] warning: time budget {b.budget / 60:g} min at {pace:.3g} s/step leaves "
+            f"time budget {b.budget / 60:g} min at {pace:.3g} s/step leaves "
             f"room for about {projected} of the planned {b.steps} steps "
             f"({100 * projected / b.steps:.0f} %); the learning-rate schedule still completes, "
             "on fewer steps (a slower or busier machine than the preset assumes)"

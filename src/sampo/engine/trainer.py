@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import copy
 import sys
+import warnings
 from collections.abc import Callable
 from dataclasses import asdict
 from pathlib import Path
@@ -211,7 +212,8 @@ class Trainer:
                 return  # the pace is measured at the chosen count
         found = self.shortfall.observe(self.step)
         if found is not None:
-            self._say(found[0])
+            if self.is_main:  # the CLI prints it as "sampo CMD: warning: ..."
+                warnings.warn(found[0], stacklevel=2)
             self.logger.log(self.step, found[1], kind="budget")
 
     # ------------------------------------------------------------------ the run
