@@ -25,7 +25,8 @@ def _common(p: argparse.ArgumentParser) -> None:
         help="the model's PushT episode store (default: the run's data.dir, or a shipped "
         "model's own metadata)",
     )
-    p.add_argument("--episodes", type=int, default=10, help="episodes per policy (default 10)")
+    p.add_argument("--episodes", type=int, default=10,
+                   help="episodes per policy (simulate) or method (plan), 10")  # fmt: skip
     p.add_argument("--steps", type=int, default=100, help="actions per episode at most (100)")
     p.add_argument("--seed", type=int, default=0, help="seed of the initial states (0)")
     p.add_argument("--context", type=int, default=2, help="real context frames Tc (2)")
@@ -84,7 +85,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         ),
     )
     _common(p)
-    p.add_argument("--planner", choices=("cem", "mppi"), default="cem")
+    p.add_argument("--planner", choices=("cem", "mppi"), default="cem",
+                   help="sampling-based optimiser of the action sequence (cem)")  # fmt: skip
     p.add_argument("--samples", type=int, default=48, help="candidates per iteration (48)")
     p.add_argument("--horizon", type=int, default=8, help="planning horizon H (8)")
     p.add_argument("--iterations", type=int, default=2, help="optimiser iterations (2)")
