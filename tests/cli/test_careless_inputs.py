@@ -246,3 +246,15 @@ def test_a_file_is_not_a_dataset_directory(tmp_path, capsys):
     path = tmp_path / "afile"
     path.write_text("x")
     assert "afile: is a file, not a dataset directory" in one_line_error(capsys, "info", str(path))
+
+
+def test_a_protocol_misfit_after_import_says_how_to_reimport(tmp_path, capsys):
+    import numpy as np
+
+    from sampo.core.media import save_video
+
+    rng = np.random.default_rng(0)
+    video = save_video((rng.random((30, 64, 64, 3)) * 255).astype(np.uint8), tmp_path / "v.mp4")
+    line = one_line_error(capsys, "import", "video", str(video), "--out", str(tmp_path / "i"),
+                          "--protocol", "pusht")  # fmt: skip
+    assert "split 'test' is empty" in line and "with --split test" in line

@@ -47,7 +47,11 @@ def protocol_fit(store: EpisodeStore, protocol: str | Protocol) -> Fit:
         )
     eps = store.meta.splits.get(p.split, [])
     if not eps:
-        fit.problems.append(f"split {p.split!r} is empty")
+        fit.problems.append(
+            f"split {p.split!r} is empty (splits: "
+            f"{ {k: len(v) for k, v in sorted(store.meta.splits.items())} }); re-import into a "
+            f"new --out with --split {p.split} to make every episode a {p.split} episode"
+        )
     need = p.context + p.horizon
     lengths = {e.index: e.length for e in m.episodes}
     fit.clips = sum(lengths.get(i, 0) >= need for i in eps)
