@@ -256,5 +256,5 @@ def test_a_protocol_misfit_after_import_says_how_to_reimport(tmp_path, capsys):
     rng = np.random.default_rng(0)
     video = save_video((rng.random((30, 64, 64, 3)) * 255).astype(np.uint8), tmp_path / "v.mp4")
     line = one_line_error(capsys, "import", "video", str(video), "--out", str(tmp_path / "i"),
-                          "--protocol", "pusht")  # fmt: skip
+                          "--protocol", "pusht", "--quiet")  # fmt: skip
     assert "split 'test' is empty" in line and "with --split test" in line
