@@ -10,6 +10,7 @@ import pytest
 import sampo.evaluation.policy_ranking as pr
 from sampo.control.real_sim import episode_seeds, make_env
 from sampo.control.vector_env import WorldModelVectorEnv
+from sampo.core.config import ConfigError
 from sampo.evaluation.pusht_world import open_pusht_world
 from tests.helpers.pusht_world import save_pusht_checkpoint, write_pusht_store
 
@@ -84,5 +85,5 @@ def test_detector_score_reads_the_coverage_of_the_last_imagined_frame(store, tmp
     summary = pr.summarize(imag)
     assert summary["block_not_found"] == sum(not r.block_found for r in imag)
     cfg.imagined_score = "nonsense"
-    with pytest.raises(pr.ConfigError, match="imagined_score"):
+    with pytest.raises(ConfigError, match="imagined_score"):
         cfg.validate()

@@ -30,16 +30,15 @@ compared per policy and as rankings (:mod:`sampo.metrics.ranking`).
   environments in one renderer pass); an environment that ended is still stepped, its record
   frozen.
 
-Results are cached per policy under ``OUT/parts/`` (keyed by the settings), so an interrupted
+The settings are :class:`~sampo.evaluation.ranking_config.RankingConfig`. Results are cached per
+policy under ``OUT/parts/`` (keyed by the settings), so an interrupted
 run resumes; :mod:`sampo.evaluation.ranking_report` writes the outputs.
 """
 
 from __future__ import annotations
 
-import hashlib
-import json
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
@@ -47,86 +46,18 @@ import numpy as np
 from tqdm import tqdm
 
 from sampo.control.pusht_commands import targets_to_commands
-from sampo.control.pusht_policies import CAMERA_POLICIES, PolicyConfig, make_camera_policy
+from sampo.control.pusht_policies import PolicyConfig, make_camera_policy
 from sampo.control.real_sim import episode_seeds, make_env, run_episode
 from sampo.control.vector_env import WorldModelVectorEnv
-from sampo.core.config import ConfigError
 from sampo.core.io import atomic_write_json, read_json
 from sampo.core.outdir import check_results_dir
 from sampo.data.pusht_detect import detect
-from sampo.evaluation.imagined_score import IMAGINED_SCORES, NO_RETURN, ImaginedScore, resolve_score
+from sampo.evaluation.imagined_score import NO_RETURN, ImaginedScore
 from sampo.evaluation.pusht_world import PushTWorld
+from sampo.evaluation.ranking_config import RankingConfig, fingerprint, score_kind, uses_head
 from sampo.evaluation.ranking_horizon import by_horizon, final_interval
 from sampo.evaluation.ranking_report import Run, summarize, write_report, write_videos
 from sampo.world.config import check_ode_steps
-
-AGENT_SOURCES = ("auto", "head", "detector")
-
-
-@dataclass
-class RankingConfig:
-    policies: list[str] = field(default_factory=lambda: list(CAMERA_POLICIES))
-    episodes: int = 10
-    steps: int = 100  # actions per episode at most
-    chunk: int = 8  # L: actions per policy query (open loop within a chunk)
-    seed: int = 0
-    context: int = 2  # Tc real frames the model starts from
-    ode_steps: list[int] = field(default_factory=list)  # per scale; empty: the model's
-    batch: int = 10  # imagined episodes per batched vector env
-    videos: int = 1  # episodes per policy written as side-by-side videos
-    agent_source: str = "auto"  # the agent position inside the model: auto | head | detector
-    imagined_score: str = "auto"  # the imagined coverage from: auto | reward | detector
-    inference: list[str] = field(default_factory=list)  # model.KEY=VALUE, as sampo eval's
-
-    def validate(self) -> None:
-        for key in ("episodes", "steps", "chunk", "context", "batch"):
-            if getattr(self, key) < 1:
-                raise ConfigError(f"simulate.{key}: must be >= 1, got {getattr(self, key)}")
-        for key in ("seed", "videos"):
-            if getattr(self, key) < 0:
-                raise ConfigError(f"simulate.{key}: must be >= 0, got {getattr(self, key)}")
-        if any("," in p for p in self.policies):
-            raise ConfigError(
-                f"simulate.policies: names are separated by spaces, not commas, got {self.policies}"
-            )
-        bad = [p for p in self.policies if p not in CAMERA_POLICIES]
-        if bad:
-            raise ConfigError(
-                f"simulate.policies: unknown {bad}; choose from {', '.join(CAMERA_POLICIES)}"
-            )
-        if len(self.policies) < 2 or len(set(self.policies)) != len(self.policies):
-            raise ConfigError(f"simulate.policies: need >= 2 distinct names, got {self.policies}")
-        for key, choices in (("agent_source", AGENT_SOURCES), ("imagined_score", IMAGINED_SCORES)):
-            if getattr(self, key) not in choices:
-                raise ConfigError(
-                    f"simulate.{key}: must be one of {'|'.join(choices)}, "
-                    f"got {getattr(self, key)!r}"
-                )
-
-
-def score_kind(world: PushTWorld, cfg: RankingConfig) -> str:
-    """``reward`` or ``detector`` (:func:`sampo.evaluation.imagined_score.resolve_score`)."""
-    return resolve_score(cfg.imagined_score, world.heads, world.no_head("reward"),
-                         str(world.checkpoint))  # fmt: skip
-
-
-def uses_head(world: PushTWorld, cfg: RankingConfig) -> bool:
-    """Whether the proprioception head gives the agent position inside the model (and so the
-    policies get ``agent_pos`` in both runs): ``auto`` uses it where the model has one."""
-    if cfg.agent_source == "head" and not world.heads["proprio"]:
-        raise ValueError(
-            f"simulate.agent_source=head: the model has no proprioception head "
-            f"({world.no_head('proprio')})"
-        )
-    return world.heads["proprio"] and cfg.agent_source != "detector"
-
-
-def fingerprint(world: PushTWorld, cfg: RankingConfig, name: str) -> str:
-    keys = {**asdict(cfg), "policies": [name], **world.resume_keys(),
-            "score": score_kind(world, cfg)}  # fmt: skip
-    if not keys["inference"]:  # the key of runs made before the option existed
-        keys.pop("inference")
-    return hashlib.sha256(json.dumps(keys, sort_keys=True).encode()).hexdigest()[:16]
 
 
 def real_runs(world: PushTWorld, name: str, cfg: RankingConfig, bar=None):
