@@ -159,10 +159,11 @@ def test_a_bad_episode_json_is_one_line_and_skip_bad_skips_it(capsys, store):
 
 def test_debug_shows_the_traceback_anywhere_on_the_line(capsys, store):
     (store / "meta.json").write_text("[]")
-    with pytest.raises(ValueError, match="meta.json: must be a JSON object"):
-        main(["--debug", "info", str(store)])
-    with pytest.raises(ValueError, match="meta.json: must be a JSON object"):
-        main(["info", str(store), "--debug"])
+    for argv in (["--debug", "info", str(store)], ["info", str(store), "--debug"]):
+        capsys.readouterr()
+        assert main(argv) == 2  # the same exit status as without --debug
+        err = capsys.readouterr().err
+        assert err.startswith("Traceback") and "meta.json: must be a JSON object" in err
 
 
 def test_an_unexpected_exception_is_one_line_with_exit_code_1(capsys, store, monkeypatch):

@@ -18,6 +18,7 @@ import importlib
 import signal
 import sys
 import threading
+import traceback
 import warnings
 
 from sampo import __version__
@@ -85,8 +86,12 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
-    if debug:
-        return _run(args)
+    if debug:  # the traceback, with the exit status of the same error without --debug
+        try:
+            return _run(args)
+        except USER_ERRORS:
+            traceback.print_exc()
+            return 2
     name = f"sampo {args.command}"
 
     def show(message, category, filename, lineno, file=None, line=None) -> None:

@@ -229,7 +229,9 @@ def collect_pusht(
     out = Path(out)
     t0 = time.time()
     other = "a dataset with other collection settings"
-    if existing_store_complete(out, "collect", _settings(cfg), other):
+    more = ("; to add episodes, collect them into another --out with another --seed and join the "
+            "stores with scripts/merge_stores.py")  # fmt: skip
+    if existing_store_complete(out, "collect", _settings(cfg), other, hint=more):
         return dataset_summary(EpisodeStore.open(out))
     meta = _base_meta(cfg)
     write_meta(out, meta)

@@ -144,17 +144,19 @@ def read_meta(root: str | Path) -> DatasetMeta:
     return DatasetMeta.from_json(read_json(path, "dataset metadata"), where=path)
 
 
-def existing_store_complete(out: Path, key: str, settings: dict, other: str) -> bool:
+def existing_store_complete(
+    out: Path, key: str, settings: dict, other: str, hint: str = ""
+) -> bool:
     """Whether the store a writer resumes at ``out`` is already complete: the writer's
     ``settings`` must equal those recorded under ``meta.info[key]`` (else ``other`` names what is
-    there in the error), and a folder that is not a store must be empty (a new or partly written
-    store, False)."""
+    there in the error, ``hint`` ends it), and a folder that is not a store must be empty (a new
+    or partly written store, False)."""
     if (out / "meta.json").exists():
         old = read_meta(out)
         if old.info.get(key) != settings:
             raise ValueError(
                 f"{out / 'meta.json'}: {other} is already there "
-                "(choose another --out, or delete it)"
+                f"(choose another --out, or delete it){hint}"
             )
         return old.complete
     if dir_entries(out):

@@ -144,7 +144,8 @@ def _finished_run(out: Path, cfg: TokenizerTrainConfig, data_fp: str) -> dict[st
     if changed:
         raise ValueError(
             f"{out}: the run in this directory used another config ({'; '.join(changed)}); "
-            "choose another --out or use the same preset and overrides"
+            "choose another --out or use the same preset and overrides (a run is resumed, not "
+            "extended: to train longer, start a new --out with the larger train.steps)"
         )
     if (stored.get("data") or {}).get("fingerprint") != data_fp:
         raise ValueError(f"{out}: the run in this directory was trained on other data")
