@@ -183,7 +183,8 @@ def test_schedule_time_budget_completes_the_lr_decay_within_the_budget(tmp_path)
     first = trainer(tmp_path, on_step=stop_at_7).fit()
     assert first.status == "interrupted" and first.step == 7 and not first.time_budget_bound
     second = trainer(tmp_path)
-    result = second.fit()
+    with pytest.warns(UserWarning, match="about 30 of the planned 3000 steps"):
+        result = second.fit()
     assert result.status == "completed" and result.time_budget_bound
     assert result.step == 30 and result.wall_time_s == pytest.approx(30.0)  # budget: 30 s
     log = read_log(tmp_path, kind="train")

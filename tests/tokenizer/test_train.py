@@ -192,7 +192,8 @@ def test_time_budget_completes_the_schedule_early(pusht_store, tmp_path):
     cfg = tiny_train_config(
         "train.steps=100000", "train.batch_size=2", "train.time_budget_minutes=0.01"
     )
-    m = train_tokenizer(pusht_store.root, tmp_path / "run", cfg, progress=False)
+    with pytest.warns(UserWarning, match="of the planned 100000 steps"):
+        m = train_tokenizer(pusht_store.root, tmp_path / "run", cfg, progress=False)
     assert m["time_budget_bound"] and m["steps"] < 100000
     assert read_log(tmp_path / "run", kind="train")[-1]["progress"] == 1.0  # the LR decay is done
     assert (tmp_path / "run" / "tokenizer" / "tokenizer.json").exists()
