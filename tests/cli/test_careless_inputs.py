@@ -171,18 +171,27 @@ def test_protocol_typos_fail_before_the_work_that_needs_them(tmp_path, capsys):
 )  # fmt: skip
 def test_every_command_reads_ode_steps_in_both_spellings(command, flag):
     from sampo.cli import build_parser
+    from sampo.cli.common import join_ode_steps
+
+    def parse(*tokens, after=()):
+        needs = {"rollout": ["--data", "d", "--out", "o.mp4"], "play": []}
+        argv = [command, *needs.get(command, ["--out", "o"]), flag, *tokens, *after]
+        return build_parser().parse_known_args(join_ode_steps(argv))
 
     def parsed(*tokens):
-        needs = {"rollout": ["--data", "d", "--out", "o.mp4"], "play": []}
-        argv = [command, *needs.get(command, ["--out", "o"])]
-        args = build_parser().parse_args([*argv, flag, *tokens])
-        return getattr(args, flag[2:].replace("-", "_"))
+        return getattr(parse(*tokens)[0], flag[2:].replace("-", "_"))
 
     assert parsed("4", "4", "3", "3") == parsed("4,4,3,3") == parsed("4,4", "3,3") == [4, 4, 3, 3]
     assert parsed("model") == []
     for bad in (["2,x"], ["0,2"], [","]):
         with pytest.raises(SystemExit):
             parsed(*bad)
+    # what follows the flag stays itself: CHECKPOINT, then model.KEY=VALUE
+    args, extra = parse("2", "2", "2", "2", after=("ckpt", "model.action_guidance=2"))
+    assert getattr(args, flag[2:].replace("-", "_")) == [2, 2, 2, 2]
+    assert args.checkpoint == "ckpt" and extra + list(args.inference or []) == [
+        "model.action_guidance=2"
+    ]
 
 
 def test_eval_refuses_repeated_seeds_and_short_runs_say_how_to_warm_up(tmp_path, capsys):
@@ -200,6 +209,13 @@ def test_eval_refuses_repeated_seeds_and_short_runs_say_how_to_warm_up(tmp_path,
 def test_usage_errors_name_the_command_and_what_is_missing(tmp_path, capsys):
     line = one_line_error(capsys, "eval", "--data", str(tmp_path), "--out", str(tmp_path / "ev"))
     assert line.startswith("sampo eval: error: CHECKPOINT: give the world model")
+    line = one_line_error(capsys, "eval", "model.x=1", "--data", str(tmp_path), "--out",
+                          str(tmp_path / "ev"))  # fmt: skip
+    assert "CHECKPOINT: give the world model" in line
+    odd = tmp_path / "lr=1e-3"  # a path with '=' is a checkpoint, not an override
+    line = one_line_error(capsys, "eval", str(odd), "--data", str(tmp_path), "--out",
+                          str(tmp_path / "ev"))  # fmt: skip
+    assert "lr=1e-3: checkpoint not found" in line
     cases = [(["quickstart", "--out", str(tmp_path / "q"), "train.steps=2"], "quickstart"),
              (["collect", "pusht", "--out", str(tmp_path / "c"), "steps"], "collect")]  # fmt: skip
     for argv, prog in cases:
@@ -258,3 +274,31 @@ def test_a_protocol_misfit_after_import_says_how_to_reimport(tmp_path, capsys):
     line = one_line_error(capsys, "import", "video", str(video), "--out", str(tmp_path / "i"),
                           "--protocol", "pusht", "--quiet")  # fmt: skip
     assert "split 'test' is empty" in line and "with --split test" in line
+
+
+@pytest.mark.parametrize("reason, status", [("SIGTERM", 143), ("SIGINT", 130)])
+def test_a_stopped_training_exits_as_its_signal_says(tmp_path, capsys, monkeypatch, reason, status):
+    """train, train-tokenizer: a run stopped by a signal (its checkpoint written) exits 130 / 143,
+    not 0, so a scheduler sees that it did not finish."""
+    from types import SimpleNamespace
+
+    import sampo.tokenizer.train
+    import sampo.world.train
+    from sampo.tokenizer.train import TrainingInterrupted
+
+    result = SimpleNamespace(status="interrupted", step=7, stop_reason=reason, final_loss=1.0,
+                             eval={}, clips_per_s=1.0)  # fmt: skip
+
+    def stopped_tokenizer(*a, **k):
+        raise TrainingInterrupted("stopped at step 7", result)
+
+    monkeypatch.setattr(sampo.tokenizer.train, "train_tokenizer", stopped_tokenizer)
+    monkeypatch.setattr(sampo.world.train, "train_world_model", lambda *a, **k: result)
+    store = write_pusht_store(tmp_path / "data", episodes=2, steps=4)
+    assert main(["train-tokenizer", "--data", str(store), "--out", str(tmp_path / "t")]) == status
+    tok = tmp_path / "tok"
+    from tests.helpers.tiny_world import tiny_tokenizer
+
+    tiny_tokenizer().save_pretrained(tok)
+    argv = ["train", "--data", str(store), "--tokenizer", str(tok), "--out", str(tmp_path / "w")]
+    assert main(argv) == status

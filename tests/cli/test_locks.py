@@ -108,7 +108,7 @@ def test_sigterm_releases_the_lock_and_the_rerun_resumes(tmp_path):
     out = tmp_path / "data"
     env = {**os.environ, "PYTHONPATH": f"{SRC}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"}
     cmd = [sys.executable, "-m", "sampo.cli", "collect", "pusht", "--out", str(out),
-           "--episodes", "30", "--steps", "10", "--workers", "0"]  # fmt: skip
+           "--episodes", "30", "--steps", "10", "--workers", "0", "--quiet"]  # fmt: skip
     proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True, env=env)
     deadline = time.time() + 120
     while not list(out.glob("episodes/*/episode.json")) and time.time() < deadline:
@@ -119,4 +119,5 @@ def test_sigterm_releases_the_lock_and_the_rerun_resumes(tmp_path):
     assert "sampo collect: terminated (SIGTERM)" in err and not (out / LOCK_FILE).exists()
     rerun = subprocess.run(cmd, capture_output=True, text=True, env=env)
     assert rerun.returncode == 0 and "stale lock" not in rerun.stderr, rerun.stderr
+    assert "collect" not in rerun.stderr  # --quiet: no progress bar
     assert len(list(out.glob("episodes/*/episode.json"))) == 30

@@ -23,9 +23,9 @@ def test_mp4_keeps_every_frame_and_the_size(tmp_path, size):
     assert path.suffix == ".mp4" and not list(tmp_path.glob(".*"))  # no temporary left
     back = np.stack(list(iio.imiter(path, plugin="pyav")))
     assert back.shape == (6, size[0] + size[0] % 2, size[1] + size[1] % 2, 3)
-    # near-lossless: each frame comes back as itself, in order
-    err = np.abs(back[:, : size[0], : size[1]].astype(int) - frames.astype(int))
-    assert np.median(err) <= 2
+    # near-lossless: each frame comes back as itself, in order (its painted half's level)
+    level = back[:, : size[0], : size[1] // 2].reshape(6, -1).mean(1)
+    assert np.allclose(level, np.arange(6) * 40, atol=3), level
 
 
 def test_mp4_is_written_from_a_worker_thread(tmp_path):

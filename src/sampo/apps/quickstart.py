@@ -57,6 +57,7 @@ def quickstart(
     from sampo.evaluation.protocols import get_protocol
     from sampo.tokenizer.cache import EncodeConfig
     from sampo.tokenizer.config import load_tokenizer_config
+    from sampo.tokenizer.train import TrainingInterrupted
     from sampo.world.train import load_world_config, train_world_model
 
     out = Path(out)
@@ -86,6 +87,12 @@ def quickstart(
     res = train_world_model(
         out / "data", out / "world", out / "tokenizer", world_cfg, cache=out / "latents"
     )
+    if res.status == "interrupted":  # the CLI: "interrupted" / "terminated", exit 130 / 143
+        raise TrainingInterrupted(
+            f"{out / 'world'}: world-model training stopped at step {res.step} "
+            f"({res.stop_reason}); its checkpoint is written: rerun the same command to resume",
+            res,
+        )
     if res.status != "completed":
         raise RuntimeError(
             f"world-model training ended with status {res.status!r} at step {res.step}; "

@@ -22,6 +22,7 @@ import traceback
 import warnings
 
 from sampo import __version__
+from sampo.cli.common import join_ode_steps, stopped_by_sigterm
 from sampo.core.config import ConfigError
 from sampo.core.lock import DirectoryLockedError
 
@@ -70,7 +71,7 @@ def _one_line(exc: BaseException) -> str:
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     debug = "--debug" in argv
-    argv = [a for a in argv if a != "--debug"]
+    argv = join_ode_steps([a for a in argv if a != "--debug"])
     parser = build_parser()
     # key=value overrides may stand anywhere after the command, also after options
     args, extra = parser.parse_known_args(argv)
@@ -95,7 +96,9 @@ def main(argv: list[str] | None = None) -> int:
     name = f"sampo {args.command}"
 
     def show(message, category, filename, lineno, file=None, line=None) -> None:
-        print(f"{name}: warning: {_one_line(message)}", file=sys.stderr)
+        from tqdm import tqdm  # above an active progress bar, not through it
+
+        tqdm.write(f"{name}: warning: {_one_line(message)}", file=sys.stderr)
 
     with warnings.catch_warnings():
         warnings.showwarning = show
@@ -129,9 +132,10 @@ def _run(args: argparse.Namespace) -> int:
     try:
         return int(args.func(args) or 0)
     except KeyboardInterrupt as exc:
-        why = "terminated (SIGTERM)" if isinstance(exc, Terminated) else "interrupted"
+        term = isinstance(exc, Terminated) or stopped_by_sigterm(getattr(exc, "result", None))
+        why = "terminated (SIGTERM)" if term else "interrupted"
         print(f"sampo {args.command}: {why}; rerun the same command to resume", file=sys.stderr)
-        return 143 if isinstance(exc, Terminated) else 130
+        return 143 if term else 130
     finally:
         if old is not None:
             signal.signal(signal.SIGTERM, old)

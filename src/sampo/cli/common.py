@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import re
 
 
 def add_common(p: argparse.ArgumentParser, data: bool = True, out: bool = True) -> None:
@@ -55,8 +56,9 @@ def inference_overrides(args: argparse.Namespace) -> list[str]:
 
 
 def parse_ode_steps(tokens: list[str], flag: str = "--ode-steps") -> list[int]:
-    """ODE steps per scale from ``2 2 2 2``, ``2,2,2,2`` or ``model`` (``[]``: the model's own),
-    the one syntax of every command that takes them."""
+    """ODE steps per scale from ``2 2 2 2``, ``2,2,2,2`` or ``model`` (``[]``: the command's
+    default, the model's own steps; ``sampo play``'s is the card's ``play.ode_steps``), the one
+    syntax of every command that takes them."""
     if tokens in (["model"], [""]):
         return []
     try:
@@ -71,19 +73,49 @@ def parse_ode_steps(tokens: list[str], flag: str = "--ode-steps") -> list[int]:
     return out
 
 
+def stopped_by_sigterm(result) -> bool:
+    """Whether a training summary (``TrainResult``) says SIGTERM stopped the run."""
+    return getattr(result, "stop_reason", None) == "SIGTERM"
+
+
+def interrupted_status(result) -> int:
+    """The exit status of a run stopped early: 143 after SIGTERM, else 130 (Ctrl-C, a request)."""
+    return 143 if stopped_by_sigterm(result) else 130
+
+
+ODE_FLAGS = ("--ode-steps", "--plan-ode-steps")
+
+
+def join_ode_steps(argv: list[str]) -> list[str]:
+    """``--ode-steps 2 2 2 2`` -> ``--ode-steps 2,2,2,2`` (any of :data:`ODE_FLAGS`), so the flag
+    takes one token and a CHECKPOINT or ``key=value`` after it stays what it is."""
+    out, i = [], 0
+    while i < len(argv):
+        out.append(argv[i])
+        i += 1
+        if out[-1] in ODE_FLAGS:
+            run = []
+            while i < len(argv) and re.fullmatch(r"[\d,]+", argv[i]):
+                run.append(argv[i])
+                i += 1
+            if run:
+                out.append(",".join(run))
+    return out
+
+
 class _OdeSteps(argparse.Action):
     def __call__(self, parser, namespace, values, option_string=None):
         try:
-            setattr(namespace, self.dest, parse_ode_steps(values, option_string or self.dest))
+            setattr(namespace, self.dest, parse_ode_steps([values], option_string or self.dest))
         except argparse.ArgumentTypeError as exc:
             parser.error(str(exc))
 
 
 def add_ode_steps(p: argparse.ArgumentParser, flag: str = "--ode-steps", default=None,
                   help: str = "ODE steps per scale (default: the model's)") -> None:  # fmt: skip
-    """``--ode-steps N [N ...]``: ODE steps per scale, also written ``N,N,..``; ``model`` (or the
-    flag left out with ``default=None``) keeps the model's own."""
-    p.add_argument(flag, nargs="+", action=_OdeSteps, default=default, metavar="N",
+    """``--ode-steps N [N ...]``: ODE steps per scale, also written ``N,N,..`` (the command line
+    joins the spaced form first, :func:`join_ode_steps`); ``model`` is the command's default."""
+    p.add_argument(flag, action=_OdeSteps, default=default, metavar="N",
                    help=f"{help}; written 2 2 2 2 or 2,2,2,2")  # fmt: skip
 
 

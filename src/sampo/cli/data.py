@@ -25,6 +25,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--steps", type=int, help="actions per episode (default 100)")
     p.add_argument("--seed", type=int, help="dataset seed (default 0)")
     p.add_argument("--workers", type=int, help="worker processes (default 2; 0 = in-process)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
     add_common(p, data=False)
     p.set_defaults(func=cmd_collect)
 
@@ -53,7 +54,7 @@ def collect_config_from_args(args: argparse.Namespace) -> CollectConfig:
 def cmd_collect(args: argparse.Namespace) -> int:
     require(args, "out")
     cfg = collect_config_from_args(args)
-    summary = collect_pusht(args.out, cfg)
+    summary = collect_pusht(args.out, cfg, progress=not args.quiet)
     print(format_summary(summary))
     return 0
 

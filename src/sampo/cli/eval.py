@@ -7,6 +7,8 @@ fields of the protocol (``num_videos=16 cf_chunk=4``).
 from __future__ import annotations
 
 import argparse
+import re
+from pathlib import Path
 
 from sampo.evaluation.protocols import PROTOCOLS
 
@@ -86,7 +88,10 @@ def cmd_eval(args: argparse.Namespace) -> int:
     from sampo.evaluation.evaluate import EvalOptions, evaluate
     from sampo.evaluation.report import DESCRIPTIONS, METRIC_KEYS
 
-    if args.checkpoint is None or "=" in args.checkpoint:
+    looks_like_override = args.checkpoint is not None and re.match(
+        r"[A-Za-z_][\w.]*=", args.checkpoint
+    )
+    if args.checkpoint is None or (looks_like_override and not Path(args.checkpoint).exists()):
         raise ValueError(
             "CHECKPOINT: give the world model to evaluate (a saved model, a run directory or "
             "pretrained:pusht) before any key=value"

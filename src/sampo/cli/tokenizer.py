@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from sampo.cli.common import add_common, add_tokenizer, require
+from sampo.cli.common import add_common, add_tokenizer, interrupted_status, require
 from sampo.core.config import load_config
 from sampo.tokenizer.cache import EncodeConfig
 
@@ -61,7 +61,7 @@ def cmd_train_tokenizer(args: argparse.Namespace) -> int:
         m = train_tokenizer(args.data, args.out, cfg, progress=not args.quiet)
     except TrainingInterrupted as exc:
         print(f"sampo train-tokenizer: {exc}", file=sys.stderr)
-        return 130
+        return interrupted_status(exc.result)
     print(f"tokenizer  {args.out}/tokenizer  (fingerprint {m['tokenizer_fingerprint']})")
     print(
         f"held-out   PSNR {m['psnr']:.2f} dB  SSIM {m['ssim']:.4f}  on {m['eval_frames']} "

@@ -6,7 +6,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from sampo.cli.common import add_common, add_tokenizer, require
+from sampo.cli.common import add_common, add_tokenizer, interrupted_status, require
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -96,7 +96,9 @@ def cmd_train(args: argparse.Namespace) -> int:
             indent=2,
         )
     )
-    return 0 if result.status in ("completed", "interrupted") else 1
+    if result.status == "interrupted":
+        return interrupted_status(result)
+    return 0 if result.status == "completed" else 1
 
 
 def cmd_distill(args: argparse.Namespace) -> int:
@@ -115,4 +117,6 @@ def cmd_distill(args: argparse.Namespace) -> int:
     result = distill_world_model(model, args.data, args.out, cfg, cache=args.latents)
     print(json.dumps({"status": result.status, "step": result.step,
                       "final_loss": result.final_loss, "eval": result.eval}, indent=2))  # fmt: skip
-    return 0 if result.status in ("completed", "interrupted") else 1
+    if result.status == "interrupted":
+        return interrupted_status(result)
+    return 0 if result.status == "completed" else 1

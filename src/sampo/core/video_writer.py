@@ -50,7 +50,9 @@ class VideoWriter:
         os.environ.setdefault("SVT_LOG", "1")  # SVT-AV1 prints its banner otherwise
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        rate = Fraction(fps).limit_denominator(1001)
+        rate = Fraction(float(fps)).limit_denominator(1001)
+        if rate <= 0:
+            raise ValueError(f"{path}: frame rate {fps} is too low for an mp4 time base")
         self.path, self.frames, self.bytes = path, 0, 0
         self.container = av.open(str(path), "w", format="mp4")
         try:
@@ -59,7 +61,7 @@ class VideoWriter:
             )
         except (ValueError, av.error.FFmpegError) as exc:
             self.container.close()
-            raise ValueError(f"--vcodec {opts.vcodec!r}: encoder not available ({exc})") from None
+            raise ValueError(f"video encoder {opts.vcodec!r} not available ({exc})") from None
         self.stream.width, self.stream.height, self.stream.pix_fmt = w, h, "yuv420p"
         self.time_base = 1 / rate
         self.stream.time_base = self.time_base

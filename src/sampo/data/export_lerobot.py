@@ -34,7 +34,7 @@ import numpy as np
 from tqdm import tqdm
 
 from sampo.core.io import atomic_write_json
-from sampo.core.video_writer import VideoWriter
+from sampo.core.video_writer import VideoWriter, encoder_available
 from sampo.data.store import EpisodeStore
 
 VIDEO_KEY = "observation.image"
@@ -62,6 +62,8 @@ class ExportOptions:
             raise ValueError(f"gop: must be >= 1, got {self.gop}")
         if self.chunks_size < 1 or self.data_file_mb <= 0 or self.video_file_mb <= 0:
             raise ValueError("chunks_size, data_file_mb and video_file_mb must be > 0")
+        if not encoder_available(self.vcodec):
+            raise ValueError(f"--vcodec {self.vcodec!r}: encoder not available in PyAV's FFmpeg")
 
 
 def _fps(store: EpisodeStore) -> int:
@@ -324,8 +326,9 @@ def export_lerobot(
             "video_path": VIDEO_PATH,
             "features": features,
         }
-        if m.noop_action is not None:  # a_∅ and its provenance, read back by `sampo import`
-            info["sampo"] = {"noop_action": list(m.noop_action), "noop_source": m.noop_source}
+        # a_∅ (null when absent) and its provenance, read back by `sampo import`
+        noop = None if m.noop_action is None else list(m.noop_action)
+        info["sampo"] = {"noop_action": noop, "noop_source": m.noop_source}
         atomic_write_json(tmp / "meta" / "info.json", info)
         atomic_write_json(tmp / "meta" / "stats.json", stats)
         if empty_dir:

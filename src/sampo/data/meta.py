@@ -66,7 +66,7 @@ class DatasetMeta:
         def bad(key: str, why: str) -> ValueError:
             return ValueError(f"{where}: field {key!r}: {why}")
 
-        if not (_is_number(self.fps) and self.fps > 0):
+        if not (is_number(self.fps) and self.fps > 0):
             raise bad("fps", f"must be a positive number, got {self.fps!r}")
         shape = tuple(self.image_shape)
         if len(shape) != 3 or shape[2] != 3 or not all(_is_int(x) and x > 0 for x in shape):
@@ -88,7 +88,7 @@ class DatasetMeta:
             raise bad("noop_action", f"needs {a} entries, got {len(self.noop_action)}")
         if (self.noop_action is None) != (self.noop_source == "absent"):
             raise bad("noop_source", "must be 'absent' exactly when noop_action is null")
-        if not (_is_number(self.noop_tolerance) and self.noop_tolerance >= 0):
+        if not (is_number(self.noop_tolerance) and self.noop_tolerance >= 0):
             raise bad("noop_tolerance", f"must be a number >= 0, got {self.noop_tolerance!r}")
         seen: set[int] = set()
         for k, e in enumerate(self.episodes):
@@ -154,7 +154,8 @@ def _is_int(x: Any) -> bool:
     return isinstance(x, numbers.Integral) and not isinstance(x, bool)
 
 
-def _is_number(x: Any) -> bool:
+def is_number(x: Any) -> bool:
+    """A finite real number, not a boolean (a JSON field's check)."""
     return isinstance(x, numbers.Real) and not isinstance(x, bool) and math.isfinite(x)
 
 
@@ -198,11 +199,11 @@ def _record(e: Any) -> str | None:
 
 def _check_type(key: str, value: Any) -> str | None:
     """Why ``value`` is of the wrong JSON type for field ``key`` ("'key': why"), else None."""
-    numbers, strings = _list_of(_is_number, "numbers"), _list_of(_is_str, "strings")
+    numbers, strings = _list_of(is_number, "numbers"), _list_of(_is_str, "strings")
     ints = _list_of(lambda x: _is_int(x) and x >= 0, "integers >= 0")
     why: str | None = None
     if key in ("fps", "noop_tolerance"):
-        why = None if _is_number(value) else f"must be a number, got {value!r}"
+        why = None if is_number(value) else f"must be a number, got {value!r}"
     elif key == "action_dim":
         why = None if _is_int(value) else f"must be an integer, got {value!r}"
     elif key == "image_shape":

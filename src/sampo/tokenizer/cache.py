@@ -111,7 +111,8 @@ def encode_dataset(
         if same and prev.get("complete"):
             return LatentCache.open(out, tokenizer=tokenizer, store=store)
         other = prev.get("data_dir")
-        if not same and not force and other and other != header["data_dir"]:
+        other_data = prev.get("data_fingerprint") != header["data_fingerprint"]
+        if other_data and not force and other and other != header["data_dir"]:
             raise ValueError(
                 f"{old}: field 'data_dir': this is the latent cache of another dataset ({other}), "
                 f"not of {header['data_dir']}; choose another --out, or pass --force to replace it"

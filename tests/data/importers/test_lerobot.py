@@ -321,8 +321,13 @@ def test_a_recorded_noop_of_the_wrong_size_names_the_field(tmp_path):
     assert (tmp_path / "empty/meta/info.json").is_file()
     with pytest.raises(ValueError, match="lies inside the store"):
         export_lerobot(tmp_path / "store", tmp_path / "store/sub", progress=False)
+    # an absent a_∅ stays absent (not estimated again from the decoded frames)
+    info["sampo"] = {"noop_action": None, "noop_source": "absent"}
+    info_path.write_text(json.dumps(info))
+    import_dataset("lerobot", tmp_path / "lr", tmp_path / "b3", progress=False)
+    assert EpisodeStore.open(tmp_path / "b3").meta.noop_source == "absent"
     # --noop still wins over what the source records
-    info["sampo"]["noop_action"] = [9.0, 9.0, 9.0]
+    info["sampo"] = {"noop_action": [9.0, 9.0, 9.0], "noop_source": "explicit"}
     info_path.write_text(json.dumps(info))
     opts = ImportOptions(noop=[0.5, 0.5, 0.5])
     import_dataset("lerobot", tmp_path / "lr", tmp_path / "b2", opts, progress=False)

@@ -50,8 +50,8 @@ def finalize_import(
             noop = np.zeros(meta.action_dim, dtype=np.float32)
             meta.noop_source = "explicit"
             a_info["noop"] = f"zero: commanding the current {opts.relative_to} holds still"
-        elif getattr(src_info, "noop", None) is not None:
-            noop = np.asarray(src_info.noop, dtype=np.float32)
+        elif getattr(src_info, "noop_source", None) is not None:  # recorded by the source
+            noop = None if src_info.noop is None else np.asarray(src_info.noop, dtype=np.float32)
             meta.noop_source = src_info.noop_source
             a_info["noop"] = f"{src_info.noop_source}, as the source records it"
         else:

@@ -34,6 +34,7 @@ import numpy as np
 from sampo.core.io import read_json
 from sampo.data.importers.base import EpisodeRef, Importer, SourceEpisode, SourceInfo
 from sampo.data.importers.media import decode_image, frames_at
+from sampo.data.meta import NOOP_SOURCES, is_number
 
 
 def column_array(table, name: str, where: str) -> np.ndarray:
@@ -145,24 +146,18 @@ class LeRobotImporter(Importer):
         )
 
     def _recorded_noop(self, adim: int) -> tuple[list[float] | None, str | None]:
-        """a_∅ of a dataset written by ``sampo export lerobot`` (info.json ``sampo``), for the
-        default action key only."""
+        """a_∅ and its provenance as ``sampo export lerobot`` records them (info.json ``sampo``;
+        ``(None, "absent")`` for a store without one), for the default action key only."""
         rec = self.meta.get("sampo")
         if self.action_key != "action" or not isinstance(rec, dict) or "noop_action" not in rec:
             return None, None
         noop, source = rec["noop_action"], rec.get("noop_source")
-        ok = isinstance(noop, list) and len(noop) == adim
-        if not ok or not all(isinstance(x, (int, float)) and np.isfinite(x) for x in noop):
-            raise ValueError(
-                f"{self.info_path}: field 'sampo.noop_action': needs {adim} finite numbers "
-                f"(the action dimension), got {noop!r}"
-            )
-        if source not in ("explicit", "estimated"):
-            raise ValueError(
-                f"{self.info_path}: field 'sampo.noop_source': must be 'explicit' or 'estimated', "
-                f"got {source!r}"
-            )
-        return [float(x) for x in noop], source
+        where = f"{self.info_path}: field 'sampo."
+        if source not in NOOP_SOURCES or (noop is None) != (source == "absent"):
+            raise ValueError(f"{where}noop_source': {source!r} does not fit noop_action {noop!r}")
+        if noop is not None and not (len(noop) == adim and all(map(is_number, noop))):
+            raise ValueError(f"{where}noop_action': needs {adim} finite numbers, got {noop!r}")
+        return (None if noop is None else [float(x) for x in noop]), source
 
     def _split_of(self) -> dict[int, str]:
         out = {}
