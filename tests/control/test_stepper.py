@@ -12,7 +12,7 @@ import torch
 from sampo.control.stepper import LatentStepper
 from sampo.world import sampler as sampler_module
 from tests.helpers.task_world import task_model
-from tests.world.testkit import PoolTokenizer, actions, pyramid
+from tests.world.testkit import PoolTokenizer, actions, bf16_agree, pyramid
 
 N = 3
 
@@ -56,8 +56,8 @@ def test_stepper_fast_path_matches_the_reference(dtype, monkeypatch):
     ref = _two_steps(LatentStepper(model, PoolTokenizer(), dtype=dtype, fast=False))
     assert len(calls) == 2  # fast=False: the reference WorldModel.sample_next
     pairs = list(zip(_parts(ref), _parts(fast)))
-    if dtype == "bfloat16":
-        assert all(torch.equal(a, b) for a, b in pairs)
+    if dtype == "bfloat16":  # bit for bit where this CPU's bf16 products are exact
+        assert bf16_agree([a for a, _ in pairs], [b for _, b in pairs])
     else:
         assert max(float((a - b).abs().max()) for a, b in pairs) < 2e-5
     assert float(ref[-1].latents[-1].std()) > 0.05  # not a vacuous (constant) step

@@ -15,7 +15,7 @@ from sampo.tokenizer.pyramid import build_pyramid
 from sampo.world.planner import PlannerCache
 from sampo.world.rectification import attach_tokenizer, warped_targets
 from tests.world.test_sampo_baseline import tiny_sampo
-from tests.world.testkit import PoolTokenizer, actions, perturb, tiny_model
+from tests.world.testkit import PoolTokenizer, actions, bf16_agree, perturb, tiny_model
 
 TC, HORIZON = 2, 3
 
@@ -99,7 +99,8 @@ def test_sampo_pp_off_is_bit_for_bit_the_plain_algorithm(monkeypatch):
 def test_sampo_pp_rectified_frames_take_the_reference_path_the_others_the_fast_one():
     """With a one-frame context the first frame has no flow to follow (the fast path samples
     it), the later ones are guided (the reference path): in bf16, where the fast path is
-    bit-identical, the rollout is the reference rollout bit for bit, and it is rectified."""
+    bit-identical (``BF16_EXACT``), the rollout is the reference rollout bit for bit, and it is
+    rectified."""
     model = _sampo_pp()
     tok = PoolTokenizer()
     ctx = [z[:, :1] for z in _context(tok)]
@@ -109,7 +110,7 @@ def test_sampo_pp_rectified_frames_take_the_reference_path_the_others_the_fast_o
     model.cfg.rectification, model.cfg.rectification_strength = True, 0.5
     fast = model.rollout(ctx, plan, **kw).latents
     ref = model.rollout(ctx, plan, fast=False, **kw).latents
-    assert all(torch.equal(a, b) for a, b in zip(fast, ref))
+    assert bf16_agree(ref, fast)
     assert torch.equal(fast[-1][:, 0], plain[-1][:, 0])  # frame 1: nothing to rectify yet
     assert not torch.equal(fast[-1][:, 1:], plain[-1][:, 1:])  # frames 2, 3: rectified
 

@@ -1,7 +1,9 @@
 """The fast inference path (sampo.world.sampler) computes what the reference path computes: bit for
-bit in bf16 (held, prepacked weights, flow-time tables and the other restructurings change no
-rounding), to float32 rounding in float32, to bf16 rounding with ``fused`` and under
-``torch.compile``; its weight cache follows in-place updates; unsupported modes fall back."""
+bit in bf16 where the CPU's bf16 products do not depend on the buffers (held, prepacked weights,
+flow-time tables and the other restructurings change no rounding; see
+``tests.world.testkit.BF16_EXACT``), to float32 rounding in float32, to bf16 rounding with
+``fused`` and under ``torch.compile``; its weight cache follows in-place updates; unsupported
+modes fall back."""
 
 from __future__ import annotations
 
@@ -12,17 +14,19 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from sampo.core.precision import bf16_supported
 from sampo.world.packed import PackedLinear
 from sampo.world.sampler import sampler_for, supports
-from tests.world.testkit import actions, perturb, pyramid, tiny_model
+from tests.world.testkit import (
+    AVX512,
+    NATIVE_BF16,
+    actions,
+    bf16_agree,
+    perturb,
+    pyramid,
+    tiny_model,
+)
 
 TC, HORIZON = 2, 3
-# Where a product's bits depend on the CPU: the kernels of an AVX-512 / AMX CPU give the
-# reference's bits; an AVX2-only CPU (AMD EPYC here) sums in another order by shape and, with no
-# bf16 units, emulates bf16 with results that depend on the buffers' layout.
-AVX512 = torch.backends.cpu.get_cpu_capability().startswith("AVX512")
-NATIVE_BF16 = bf16_supported("cpu")
 
 
 def _same(a: torch.Tensor, b: torch.Tensor, exact: bool, ulps: int = 4) -> bool:
@@ -75,13 +79,17 @@ def _gap(a, b) -> float:
     return max(float((x - y).abs().max()) for x, y in zip(_parts(a), _parts(b)))
 
 
+def _bf16_agree(ref, fast) -> bool:
+    return bf16_agree(_parts(ref), _parts(fast))
+
+
 @pytest.mark.parametrize("name", list(CONFIGS))
 @pytest.mark.parametrize("b,n", [(1, 3), (2, 2)], ids=["shared_context", "batch"])
-def test_bf16_fast_path_is_bit_identical(name, b, n):
+def test_bf16_fast_path_is_bit_identical_where_bf16_is_exact(name, b, n):
     model = _model(**CONFIGS[name])
     # one scale at a time: scale packing has its own bounds (tests/world/test_scale_packing.py)
     ref, fast = _rollouts(model, "bfloat16", b, n, pack=False)
-    assert all(torch.equal(x, y) for x, y in zip(_parts(ref), _parts(fast)))
+    assert _bf16_agree(ref, fast)
     assert (ref.drift is None) == (not model.cfg.uses_acvf)
     assert float(ref.latents[-1].std()) > 0.05  # not a vacuous (constant) rollout
 
@@ -132,7 +140,7 @@ def test_sampler_cache_follows_weight_updates():
         model.renderer.blocks[0].mlp.fc1.weight.mul_(1.5)
     assert sampler_for(model, torch.bfloat16) is not first
     ref, fast = _rollouts(model, "bfloat16")
-    assert all(torch.equal(x, y) for x, y in zip(ref.latents, fast.latents))
+    assert _bf16_agree(ref, fast)
 
 
 def test_model_stays_picklable_and_collectable_after_fast_rollouts():
@@ -167,7 +175,7 @@ def test_failing_compile_warns_and_runs_eagerly(monkeypatch):
         warnings.simplefilter("always")
         ref, fast = _rollouts(model, "bfloat16", compile=True)
     assert any("running eagerly" in str(w.message) for w in caught)
-    assert all(torch.equal(x, y) for x, y in zip(ref.latents, fast.latents))
+    assert _bf16_agree(ref, fast)
 
 
 @pytest.mark.slow
@@ -239,4 +247,4 @@ def test_a_failing_cpp_wrapper_falls_back_to_the_python_wrapper(monkeypatch):
     assert any("C++ wrapper failed" in str(w.message) for w in caught)
     assert not any("running eagerly" in str(w.message) for w in caught)
     assert sampler_for(model, torch.bfloat16, compile=True).compile
-    assert all(torch.equal(x, y) for x, y in zip(ref.latents, fast.latents))
+    assert _bf16_agree(ref, fast)

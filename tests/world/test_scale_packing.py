@@ -12,8 +12,8 @@ import torch
 
 from sampo.world.sampler import FastSampler, sampler_for
 from sampo.world.scale_packing import packable, step_groups
-from tests.world.test_sampler import AVX512, NATIVE_BF16, _parts
-from tests.world.testkit import actions, perturb, pyramid, tiny_model
+from tests.world.test_sampler import _parts
+from tests.world.testkit import AVX512, NATIVE_BF16, actions, perturb, pyramid, tiny_model
 
 TC, HORIZON = 2, 3
 

@@ -1,14 +1,40 @@
-"""Shared helpers of the world-model tests: a tiny config, random latent pyramids, and a way to
-move every weight off its (partly zero) initialisation so that tests cannot pass vacuously."""
+"""Shared helpers of the world-model tests: a tiny config, random latent pyramids, a way to
+move every weight off its (partly zero) initialisation so that tests cannot pass vacuously, and
+where this CPU's bf16 products are exact."""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import torch
 
+from sampo.core.precision import bf16_supported
 from sampo.tokenizer.pyramid import build_pyramid
 from sampo.world import WorldModel, WorldModelConfig
 
 SCALES = [1, 2, 4, 8]
+
+# Where a product's bits depend on the CPU: the kernels of an AVX-512 / AMX CPU give the
+# reference's bits; an AVX2-only CPU (AMD EPYC here) sums in another order by shape and, with no
+# bf16 units, emulates bf16 with results that depend on the buffers' layout.
+AVX512 = torch.backends.cpu.get_cpu_capability().startswith("AVX512")
+NATIVE_BF16 = bf16_supported("cpu")
+# bf16 rollouts are bit for bit where the CPU has bf16 units (AMX / avx512_bf16) or only AVX2
+# (AMD EPYC), both measured. On an AVX-512 CPU without bf16 units (measured: a Xeon @ 2.00GHz)
+# oneDNN emulates bf16 with kernels picked by shape and thread count: at 2 threads 4 of the 20
+# fast-path cases of tests/world/test_sampler.py differed from the reference (1 of 20 at one
+# thread), by bf16 rounding carried through the frames; there the fused path's bound applies.
+BF16_EXACT = NATIVE_BF16 or not AVX512
+
+
+def bf16_agree(ref: Sequence[torch.Tensor], got: Sequence[torch.Tensor]) -> bool:
+    """Bit for bit where ``BF16_EXACT``, else within 5 % of the largest reference value (a few
+    bf16 ulps carried through the frames: the bound of the fused path)."""
+    assert len(ref) == len(got)
+    if BF16_EXACT:
+        return all(torch.equal(a, b) for a, b in zip(ref, got))
+    scale = max(float(a.abs().max()) for a in ref)
+    return max(float((a.float() - b.float()).abs().max()) for a, b in zip(ref, got)) < 0.05 * scale
 
 
 def tiny_config(**overrides) -> WorldModelConfig:

@@ -158,7 +158,8 @@ def rollout(
     reproducible. ``incremental=False`` recomputes the planner over the whole history at every
     step (a check of the cache). ``fast`` (default) samples each frame on the restructured path of
     :mod:`sampo.world.sampler` (held, prepacked weights; flow-time tables), which computes the
-    same numbers (bit-identical in bf16, to float32 rounding in float32); ``fast=False`` runs
+    same numbers (bit-identical in bf16 where the CPU's bf16 kernels allow, to float32 rounding in
+    float32); ``fast=False`` runs
     the reference :meth:`WorldModel.sample_next`. ``pack`` (default) integrates the scales of a
     frame in shared loops where none reads another (``coarse_condition = "none"``,
     :mod:`sampo.world.scale_packing`): to float32 rounding in float32, to bf16 rounding in bf16
