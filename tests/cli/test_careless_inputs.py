@@ -302,3 +302,34 @@ def test_a_stopped_training_exits_as_its_signal_says(tmp_path, capsys, monkeypat
     tiny_tokenizer().save_pretrained(tok)
     argv = ["train", "--data", str(store), "--tokenizer", str(tok), "--out", str(tmp_path / "w")]
     assert main(argv) == status
+
+
+@pytest.mark.parametrize(
+    "flags,want",
+    [
+        ([], (48, 8, 4)),
+        (["--vp2"], (200, 10, 1)),
+        (["--vp2", "--samples", "2", "--horizon", "1"], (2, 1, 1)),  # explicit flags win
+        (["--horizon", "2"], (48, 2, 2)),  # the default replan stays within H
+        (["--replan", "3", "--vp2"], (200, 10, 3)),
+    ],
+)
+def test_plan_flags_win_over_vp2_and_the_defaults(monkeypatch, tmp_path, flags, want):
+    """careless report 2026-12-25 B3: --vp2 had replaced explicit --samples / --horizon."""
+    import sampo.evaluation.mpc_eval as mpc_eval
+
+    seen = {}
+
+    def fake_plan(checkpoint, data, out, cfg, progress=True):
+        seen["cfg"] = cfg
+        raise ValueError("stop here")
+
+    monkeypatch.setattr(mpc_eval, "plan", fake_plan)
+    assert main(["plan", "ckpt", "--out", str(tmp_path / "p"), *flags]) == 2
+    cfg = seen["cfg"]
+    assert (cfg.samples, cfg.horizon, cfg.replan_every) == want
+
+
+def test_plan_refuses_a_method_given_twice(tmp_path, capsys):
+    code = main(["plan", "ckpt", "--out", str(tmp_path / "p"), "--methods", "random", "random"])
+    assert code == 2 and "--methods: each method once" in capsys.readouterr().err

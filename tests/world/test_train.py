@@ -179,7 +179,12 @@ def test_init_starts_from_a_saved_models_weights_and_refuses_another_network(wor
     saves them unchanged up to rounding); a zero-initialised network option switched on for the
     fine-tuning starts at zero beside MODEL's other weights; a model of another network or
     another tokenizer is refused with the file named."""
-    quiet = ["train.eval_every=0", "train.sample_every=0", "data.eval_clips=0"]
+    quiet = [
+        "train.eval_every=0",
+        "train.sample_every=0",
+        "data.eval_clips=0",
+        "train.ckpt_every=2",
+    ]
     cfg = load_world_config(None, [*TINY, *quiet])
     base = world / "init-base"
     train_world_model(world / "data", base, world / "tok", cfg, cache=world / "latents")
@@ -215,11 +220,16 @@ def test_init_starts_from_a_saved_models_weights_and_refuses_another_network(wor
         load_init(WorldModel(model.cfg), base, fp)
 
 
-def test_a_resumed_fine_tuning_keeps_the_record_of_its_init(world):
+def test_a_resumed_fine_tuning_keeps_the_record_of_its_init(world, capsys):
     """config.yaml records the model a run was fine-tuned from; continuing the run without
     ``--init`` (its weights come from its own checkpoint) keeps that record, and a run started
     from scratch records none."""
-    quiet = ["train.eval_every=0", "train.sample_every=0", "data.eval_clips=0"]
+    quiet = [
+        "train.eval_every=0",
+        "train.sample_every=0",
+        "data.eval_clips=0",
+        "train.ckpt_every=2",
+    ]
     base = world / "record-base"
     cfg = load_world_config(None, [*TINY, *quiet])
     train_world_model(world / "data", base, world / "tok", cfg, cache=world / "latents")
@@ -230,8 +240,14 @@ def test_a_resumed_fine_tuning_keeps_the_record_of_its_init(world):
     assert main([*args, "--init", str(base)]) == 0
     want = str((base / "model").resolve())  # the saved model inside the run
     assert yaml.safe_load((tuned / "config.yaml").read_text())["init"] == want
-    assert main([*args, "train.steps=6"]) == 0  # resumed from its step 4, without --init
-    assert json.loads((tuned / "metrics.json").read_text())["step"] == 6
+    # cut off after step 2 (its later checkpoints gone); rerun without --init, it resumes there
+    shutil.rmtree(tuned / "final")
+    shutil.rmtree(tuned / "checkpoints" / "step_0000004")
+    (tuned / "metrics.json").unlink()
+    assert main(args) == 0
+    assert json.loads((tuned / "metrics.json").read_text())["step"] == 4
+    log = [json.loads(line) for line in (tuned / "log.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in log if r.get("kind", "train") == "train"][-2:] == [3, 4]
     assert yaml.safe_load((tuned / "config.yaml").read_text())["init"] == want
     # a run cut off before its first checkpoint starts afresh: its old record does not carry over
     shutil.rmtree(tuned / "checkpoints", ignore_errors=True)
@@ -239,6 +255,16 @@ def test_a_resumed_fine_tuning_keeps_the_record_of_its_init(world):
     (tuned / "metrics.json").unlink()
     assert init_record(None, tuned) is None and init_record(None, base) is None
     assert init_record(base / "model", tuned) == want
+    # a directory holding another kind of run (here: its config has no model section, as a
+    # tokenizer run's) is refused in one line, before any weights are loaded
+    other = world / "record-other"
+    shutil.copytree(base, other)
+    stored = yaml.safe_load((other / "config.yaml").read_text())
+    stored["tokenizer"] = stored.pop("model")
+    (other / "config.yaml").write_text(yaml.safe_dump(stored))
+    capsys.readouterr()
+    assert main([*args[: -len([*TINY, *quiet]) - 1], str(other), *TINY, *quiet]) == 2
+    assert "holds a run of another kind" in capsys.readouterr().err
 
 
 def test_init_from_a_shipped_model_checks_its_card(world, tmp_path, capsys):

@@ -75,23 +75,33 @@ def test_the_heads_train_at_their_own_fraction_of_the_learning_rate(world):
 
 def test_a_run_begun_at_other_head_rates_resumes_only_with_them(world):
     """Optimiser groups differ when the heads' rate scale changes (e.g. a run begun before
-    ``head_lr_scale`` existed, at scale 1): the resume is refused with the fix in the message,
-    and the run's own scale resumes it."""
+    ``head_lr_scale`` existed, at scale 1). Resumed automatically, any changed setting is refused
+    by the config check (naming the key); continued from an explicit checkpoint
+    (``train.resume=PATH``, which skips that check), the optimiser state itself refuses, with the
+    fix in the message, and the run's own scale continues it."""
     run = world / "run-old"
     old = load_world_config(None, [*TINY, *HEADS, "model.head_lr_scale=1"])
     train_world_model(world / "task", run, world / "tok", old)
-    longer = [*TINY, *HEADS, "train.steps=5"]
+    # a longer train.steps is refused too: it would stretch the cosine schedule half-way down
+    longer_auto = load_world_config(None, [*TINY, *HEADS, "model.head_lr_scale=1", "train.steps=9"])
+    with pytest.raises(ValueError, match=r"train\.steps: \d+ -> 9\).*resumed, not extended"):
+        train_world_model(world / "task", run, world / "tok", longer_auto)
+    with pytest.raises(ValueError, match=r"config\.yaml: .*model\.head_lr_scale: 1\.0 -> 0\.1"):
+        train_world_model(
+            world / "task", run, world / "tok", load_world_config(None, [*TINY, *HEADS])
+        )
+    longer = [*TINY, *HEADS, "train.steps=5", f"train.resume={run / 'final'}"]
     with pytest.raises(ValueError, match=r"optimizer\.pt: does not fit.*model\.head_lr_scale=1"):
         train_world_model(world / "task", run, world / "tok", load_world_config(None, longer))
     cfg = load_world_config(None, [*longer, "model.head_lr_scale=1"])
-    with pytest.warns(RuntimeWarning, match="resuming with changed settings: train.steps"):
-        assert train_world_model(world / "task", run, world / "tok", cfg).status == "completed"
+    assert train_world_model(world / "task", run, world / "tok", cfg).status == "completed"
     # same groups, other rates: loading would bring back the saved rates, so it is refused
-    other = load_world_config(None, [*TINY, *HEADS, "train.steps=7", "model.head_lr_scale=0.5"])
     run2 = world / "run-rate"
     train_world_model(world / "task", run2, world / "tok", load_world_config(None, [*TINY, *HEADS]))
+    other = [*TINY, *HEADS, "train.steps=7", "model.head_lr_scale=0.5"]
+    cfg = load_world_config(None, [*other, f"train.resume={run2 / 'final'}"])
     with pytest.raises(ValueError, match=r"optimizer\.pt: the run's optimiser groups train at"):
-        train_world_model(world / "task", run2, world / "tok", other)
+        train_world_model(world / "task", run2, world / "tok", cfg)
 
 
 def test_the_proprio_head_learns_the_normalised_state(world):

@@ -23,6 +23,7 @@ import warnings
 
 from sampo import __version__
 from sampo.cli.common import join_ode_steps, stopped_by_sigterm
+from sampo.core import stop_request
 from sampo.core.config import ConfigError
 from sampo.core.lock import DirectoryLockedError
 
@@ -116,29 +117,32 @@ def main(argv: list[str] | None = None) -> int:
             return 1
 
 
-class Terminated(KeyboardInterrupt):
-    """SIGTERM outside a training loop (which checkpoints on its own, sampo.engine.signals): it
-    unwinds like Ctrl-C, so directory locks are released and atomic writes left whole."""
-
-
-def _on_sigterm(signum, frame) -> None:
-    raise Terminated()
+def _quiet_interrupts(unraisable) -> None:
+    """A Ctrl-C / SIGTERM that a C callback dropped (cffi prints it as 'Exception ignored'): no
+    traceback, the request is honoured at the next episode (sampo.core.stop_request)."""
+    if not isinstance(unraisable.exc_value, KeyboardInterrupt):
+        sys.__unraisablehook__(unraisable)
 
 
 def _run(args: argparse.Namespace) -> int:
-    old = None
+    old = {}
+    hook = sys.unraisablehook
+    sys.unraisablehook = _quiet_interrupts
     if threading.current_thread() is threading.main_thread():
-        old = signal.signal(signal.SIGTERM, _on_sigterm)
+        old = {s: signal.signal(s, stop_request.on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         return int(args.func(args) or 0)
     except KeyboardInterrupt as exc:
-        term = isinstance(exc, Terminated) or stopped_by_sigterm(getattr(exc, "result", None))
+        term = isinstance(exc, stop_request.Terminated)
+        term = term or stopped_by_sigterm(getattr(exc, "result", None))
         why = "terminated (SIGTERM)" if term else "interrupted"
         print(f"sampo {args.command}: {why}; rerun the same command to resume", file=sys.stderr)
         return 143 if term else 130
     finally:
-        if old is not None:
-            signal.signal(signal.SIGTERM, old)
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
+        stop_request.clear()
+        sys.unraisablehook = hook
 
 
 if __name__ == "__main__":

@@ -87,11 +87,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     _common(p)
     p.add_argument("--planner", choices=("cem", "mppi"), default="cem",
                    help="sampling-based optimiser of the action sequence (cem)")  # fmt: skip
-    p.add_argument("--samples", type=int, default=48, help="candidates per iteration (48)")
-    p.add_argument("--horizon", type=int, default=8, help="planning horizon H (8)")
+    p.add_argument("--samples", type=int, help="candidates per iteration (48; --vp2: 200)")
+    p.add_argument("--horizon", type=int, help="planning horizon H (8; --vp2: 10)")
     p.add_argument("--iterations", type=int, default=2, help="optimiser iterations (2)")
-    p.add_argument("--replan", type=int, default=4, help="actions executed per decision (4)")
-    p.add_argument("--vp2", action="store_true", help="VP²'s 200 samples, H 10, replan every step")
+    p.add_argument("--replan", type=int,
+                   help="actions executed per decision (4, at most H; --vp2: 1)")  # fmt: skip
+    p.add_argument("--vp2", action="store_true",
+                   help="VP²'s 200 samples, H 10, replan every step, where --samples / --horizon "
+                        "/ --replan are not given")  # fmt: skip
     p.add_argument(
         "--objective",
         choices=("shaped", "reward", "goal"),
@@ -144,9 +147,12 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 def cmd_plan(args: argparse.Namespace) -> int:
     from sampo.evaluation.mpc_eval import PlanEvalConfig, plan
 
-    samples, horizon, replan = args.samples, args.horizon, args.replan
-    if args.vp2:
-        samples, horizon, replan = 200, 10, 1
+    base = (200, 10, 1) if args.vp2 else (48, 8, 4)  # explicit flags win over either
+    samples = base[0] if args.samples is None else args.samples
+    horizon = base[1] if args.horizon is None else args.horizon
+    replan = min(base[2], max(horizon, 1)) if args.replan is None else args.replan
+    if len(set(args.methods)) != len(args.methods):
+        raise ValueError(f"--methods: each method once, got {' '.join(args.methods)}")
     inference = inference_overrides(args)
     cfg = PlanEvalConfig(planner=args.planner, episodes=args.episodes, steps=args.steps,
                          samples=samples, horizon=horizon, iterations=args.iterations,

@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 from pymunk.vec2d import Vec2d
 
+from sampo.core import stop_request
 from sampo.data.pusht_detect import WORLD
 
 
@@ -261,6 +262,7 @@ def run_episode(
         for a in _check_chunk(policy(o), name):
             a = np.clip(a, 0.0, WORLD)
             obs, r, term, _, info = u.step(a)
+            stop_request.raise_if_requested()  # a signal pymunk's render callback swallowed
             cov.append(info["coverage"])
             rew.append(r)
             acts.append(a)

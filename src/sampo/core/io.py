@@ -28,6 +28,12 @@ def _umask() -> int:
 _FILE_MODE = 0o666 & ~_umask()  # what open() would give; mkstemp alone gives 0600
 
 
+def open_file_mode(path: str | os.PathLike) -> None:
+    """Give ``path`` the mode ``open()`` would have (0644 under umask 022): a file written
+    through ``mkstemp`` or by safetensors is 0600, unreadable to the others sharing a run."""
+    os.chmod(path, _FILE_MODE)
+
+
 def _atomic(path: Path, write: Callable[[BinaryIO], None]) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -37,7 +43,7 @@ def _atomic(path: Path, write: Callable[[BinaryIO], None]) -> None:
             write(f)
             f.flush()
             os.fsync(f.fileno())
-        os.chmod(tmp, _FILE_MODE)
+        open_file_mode(tmp)
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):

@@ -16,6 +16,7 @@ import imageio.v3 as iio
 import numpy as np
 import torch
 
+from sampo.core.io import open_file_mode
 from sampo.core.video_writer import Encoding, VideoWriter, encoder_available
 
 
@@ -81,6 +82,7 @@ def save_video(frames: np.ndarray, path: str | Path, fps: float = 10.0) -> Path:
                 writer.close()
         else:
             iio.imwrite(tmp, frames, extension=".gif", duration=1000.0 / fps, loop=0)  # ms
+        open_file_mode(tmp)  # mkstemp's 0600
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):

@@ -326,9 +326,11 @@ def export_lerobot(
             "video_path": VIDEO_PATH,
             "features": features,
         }
-        # a_∅ (null when absent) and its provenance, read back by `sampo import`
+        # a_∅ (null when absent), its provenance and the action bounds the model normalises
+        # with (the declared ones, not the observed range), read back by `sampo import`
         noop = None if m.noop_action is None else list(m.noop_action)
-        info["sampo"] = {"noop_action": noop, "noop_source": m.noop_source}
+        bounds = {"action_low": list(m.action_low), "action_high": list(m.action_high)}
+        info["sampo"] = {"noop_action": noop, "noop_source": m.noop_source, **bounds}
         atomic_write_json(tmp / "meta" / "info.json", info)
         atomic_write_json(tmp / "meta" / "stats.json", stats)
         if empty_dir:

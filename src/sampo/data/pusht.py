@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from sampo.core import stop_request
 from sampo.core.config import ConfigError
 from sampo.core.io import atomic_write_json
 from sampo.core.lock import locks_dir
@@ -146,6 +147,7 @@ def rollout_episode(cfg: CollectConfig, index: int) -> dict[str, np.ndarray]:
         cmd = np.clip(policy(scene), -cfg.max_command, cfg.max_command)
         target = np.clip(scene.agent + cmd, 0.0, WORKSPACE)
         obs, reward, _term, _trunc, info = u.step(target)
+        stop_request.raise_if_requested()  # a signal pymunk's render callback swallowed
         frames.append(obs["pixels"])
         agent.append(obs["agent_pos"])
         block_pose.append(info["block_pose"])
@@ -249,10 +251,12 @@ def collect_pusht(
         for job in todo:
             _collect_one(job)
             bar.update(1)
+            stop_request.raise_if_requested()  # a signal pymunk's callback swallowed
     else:
         with mp.get_context("spawn").Pool(min(cfg.workers, len(todo))) as pool:
             for _ in pool.imap_unordered(_collect_one, todo):
                 bar.update(1)
+                stop_request.raise_if_requested()
     bar.close()
     finalize_store(out, meta, cfg.val_fraction, cfg.test_fraction, cfg.seed)
     summary = dataset_summary(EpisodeStore.open(out))

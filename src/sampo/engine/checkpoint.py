@@ -32,7 +32,13 @@ import torch
 from safetensors.torch import load_model, save_model
 from torch import nn
 
-from sampo.core.io import atomic_save_torch, atomic_write_json, file_sha256, read_json
+from sampo.core.io import (
+    atomic_save_torch,
+    atomic_write_json,
+    file_sha256,
+    open_file_mode,
+    read_json,
+)
 
 STEP_DIR = re.compile(r"^step_(\d{7,})$")
 MANIFEST = "manifest.json"
@@ -123,8 +129,10 @@ def write_checkpoint(
     tmp.mkdir(parents=True)
     try:
         save_model(model, str(tmp / "model.safetensors"))
+        open_file_mode(tmp / "model.safetensors")  # safetensors writes 0600
         if ema_model is not None:
             save_model(ema_model, str(tmp / "ema.safetensors"))
+            open_file_mode(tmp / "ema.safetensors")
         atomic_save_torch(optimizer_state, tmp / "optimizer.pt")
         atomic_save_torch(rng_states, tmp / "rng.pt")
         atomic_write_json(tmp / "state.json", state)

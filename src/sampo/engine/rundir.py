@@ -39,8 +39,14 @@ def find_resume(run_dir: Path, resume: str) -> Path | None:
     return path
 
 
-# Settings of one invocation, which a resume may change without a warning.
-_PER_INVOCATION = ("resume", "progress", "num_threads")
+# Settings of one invocation, not of the run (the last part of a key): a resume may change them.
+PER_INVOCATION = (
+    "resume", "progress", "num_threads", "max_minutes", "device", "cpu", "num_workers",
+    "tensorboard",
+)  # fmt: skip
+# Where the inputs lie, not what they hold (the data's fingerprint is checked where recorded):
+# a moved dataset or tokenizer resumes.
+_WHERE = ("data.dir", "data.cache", "tokenizer", "init")
 
 
 def read_config(run_dir: str | Path) -> dict[str, Any]:
@@ -50,18 +56,64 @@ def read_config(run_dir: str | Path) -> dict[str, Any]:
     return read_yaml_mapping(path, "run config") if path.exists() else {}
 
 
+def _flat(data: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, value in data.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict):
+            out.update(_flat(value, name + "."))
+        else:
+            out[name] = value
+    return out
+
+
+def check_same_config(run_dir: Path, data: dict[str, Any]) -> None:
+    """Refuse (ValueError naming config.yaml and each changed key) to continue a run under other
+    settings: a run is resumed, not extended or re-purposed (a longer ``train.steps`` would
+    stretch the cosine schedule the run was half-way down; another model would not load its
+    weights); see :func:`changed_settings`."""
+    path = Path(run_dir) / "config.yaml"
+    if not path.exists():
+        return
+    old = read_config(run_dir)
+    sections = [k for k, v in data.items() if isinstance(v, dict) and k not in _WHERE]
+    missing = [k for k in sections if k not in old]
+    if missing:
+        kept = ", ".join(sorted(old)) or "none"
+        raise ValueError(
+            f"{path}: holds a run of another kind (sections: {kept}; this run needs "
+            f"{', '.join(missing)}); choose another --out"
+        )
+    changed = [f"{k}: {a!r} -> {b!r}" for k, a, b in changed_settings(run_dir, data)]
+    if changed:
+        raise ValueError(
+            f"{path}: the run in this directory used other settings ({'; '.join(changed)}); "
+            "choose another --out or use the same preset and overrides (a run is resumed, not "
+            "extended: to train longer, start a new --out; sampo train --init RUN starts from "
+            "this run's weights)"
+        )
+
+
+def changed_settings(run_dir: Path, data: dict[str, Any]) -> list[tuple[str, Any, Any]]:
+    """(key, recorded, now) for each setting of ``data`` that differs from the run's
+    ``config.yaml``; keys a run of an older sampo did not record are not changes; per-invocation
+    settings (``PER_INVOCATION``) and input locations (``_WHERE``) may change."""
+    before, now = _flat(read_config(run_dir)), _flat(data)
+    return [
+        (k, before[k], v)
+        for k, v in now.items()
+        if k in before and before[k] != v
+        and k.rsplit(".", 1)[-1] not in PER_INVOCATION
+        and not any(k == w or k.startswith(w + ".") for w in _WHERE)
+    ]  # fmt: skip
+
+
 def write_config(run_dir: Path, data: dict[str, Any], resumed: bool) -> None:
-    """``config.yaml``; on a resume, warn about the settings that changed since the last one."""
+    """``config.yaml``; on a resume (that ``check_same_config`` did not refuse), a warning names
+    the settings that changed since the last invocation."""
     path = Path(run_dir) / "config.yaml"
     if resumed and path.exists():
-        old = read_config(run_dir)
-        changed = sorted(
-            f"{section}.{key}"
-            for section, values in data.items()
-            if isinstance(values, dict)
-            for key, value in values.items()
-            if key not in _PER_INVOCATION and (old.get(section) or {}).get(key, value) != value
-        )
+        changed = [k for k, _, _ in changed_settings(run_dir, data)]
         if changed:
             warnings.warn(
                 f"{path}: resuming with changed settings: {', '.join(changed)}",

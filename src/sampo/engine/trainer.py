@@ -57,7 +57,8 @@ from sampo.engine.threads import ThreadTuner, auto_candidates
 class Trainer:
     """Trains ``objective.model`` by minimising ``objective`` over ``dataset``; see the module
     docstring. ``extra_config`` (e.g. ``{"model": ..., "data": ...}``) is saved next to
-    ``train`` in ``config.yaml``."""
+    ``train`` in ``config.yaml``. ``same_config``: a resume under other settings is refused
+    (``rundir.check_same_config``; what the commands use) instead of warned about."""
 
     def __init__(
         self,
@@ -73,6 +74,7 @@ class Trainer:
         on_step: StepHook | None = None,
         schedule_fn: ScheduleFn | None = None,
         extra_config: dict[str, Any] | None = None,
+        same_config: bool = False,
     ) -> None:
         if not isinstance(objective, Objective):
             raise TypeError(
@@ -90,7 +92,7 @@ class Trainer:
         self.schedule_keys: set[str] = set()
         self.dataset, self.collate_fn = dataset, collate_fn
         self.optimizer_fn = optimizer_fn or build_adamw
-        self.extra_config = extra_config or {}
+        self.extra_config, self.same_config = extra_config or {}, same_config
         self.accelerator = build_accelerator(config)
         self.device = self.accelerator.device
         self.rank, self.world_size = self.accelerator.process_index, self.accelerator.num_processes
@@ -182,8 +184,7 @@ class Trainer:
         if resume_path is not None:
             snapshot.restore(self, resume_path, stream)
         if self.is_main:
-            config = {"train": to_dict(cfg), **self.extra_config}
-            rundir.write_config(self.run_dir, config, resumed=resume_path is not None)
+            rundir.write_config(self.run_dir, self._config(), resumed=resume_path is not None)
         resume_step = self.step if resume_path is not None else None
         self.logger = RunLogger(self.run_dir, resume_step, cfg.tensorboard, enabled=self.is_main)
         candidates = auto_candidates(
@@ -191,6 +192,10 @@ class Trainer:
         )
         self.tuner = ThreadTuner(candidates) if candidates else None
         return stream, resume_path
+
+    def _config(self) -> dict[str, Any]:
+        """What ``config.yaml`` records: the engine's settings and the caller's."""
+        return {"train": to_dict(self.cfg), **self.extra_config}
 
     # ------------------------------------------------------------------ pace
 
@@ -224,6 +229,8 @@ class Trainer:
         if self.is_main:
             self.run_dir.mkdir(parents=True, exist_ok=True)
         done = None
+        if self.same_config and cfg.resume == "auto" and rundir.find_resume(self.run_dir, "auto"):
+            rundir.check_same_config(self.run_dir, self._config())
         if cfg.resume != "none":
             done = rundir.completed_summary(self.run_dir, cfg.steps, cfg.time_budget_minutes)
         if done is not None:  # nothing left to do

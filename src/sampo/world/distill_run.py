@@ -137,6 +137,7 @@ def distill_world_model(
                 "cache": None if cache is None else str(Path(cache).resolve()),
             },
         },
+        same_config=True,  # a resume under other settings is refused
     )
     result = trainer.fit()
     save_final_model(trainer, result, out, WorldModel, student.cfg, tok)

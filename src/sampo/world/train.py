@@ -233,6 +233,7 @@ def train_world_model(
             "tokenizer": str(Path(tokenizer).resolve()),
             "init": init_record(init, out, cfg.train.resume),
         },
+        same_config=True,  # a resume under other settings is refused
     )
     result = trainer.fit()
     save_final_model(trainer, result, out, WorldModel, cfg.model, tok)

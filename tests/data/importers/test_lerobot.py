@@ -297,9 +297,15 @@ def test_export_then_import_round_trip(tmp_path, vcodec):
         np.testing.assert_array_equal(ep.state, state)
         assert psnr(ep.frames, frames) > 32  # up to the codec
         assert ep.instruction == f"task {i % 2}"
-    # a_∅ keeps its value and provenance (not re-estimated from the decoded frames)
-    assert info["sampo"] == {"noop_action": [0.0] * 3, "noop_source": "explicit"}
+    # a_∅ keeps its value and provenance (not re-estimated from the decoded frames), and the
+    # action bounds (which actions are normalised with) are the store's, not the observed range
+    assert info["sampo"] == {"noop_action": [0.0] * 3, "noop_source": "explicit",
+                             "action_low": [-3.0] * 3, "action_high": [3.0] * 3}  # fmt: skip
     assert back.meta.noop_action == [0.0] * 3 and back.meta.noop_source == "explicit"
+    acts = np.concatenate([d[1] for d in data])
+    assert back.meta.action_low == [float(min(-3.0, x)) for x in acts.min(0)]
+    assert back.meta.action_high == [float(max(3.0, x)) for x in acts.max(0)]
+    assert back.meta.action_high != [float(x) for x in acts.max(0)]  # not the observed range
     with pytest.raises(ValueError, match="already exists"):
         export_lerobot(tmp_path / "store", tmp_path / "lr", opts, progress=False)
 
@@ -313,6 +319,11 @@ def test_a_recorded_noop_of_the_wrong_size_names_the_field(tmp_path):
     info["sampo"]["noop_action"] = [0.0, 0.0]
     info_path.write_text(json.dumps(info))
     with pytest.raises(ValueError, match=r"info.json: field 'sampo.noop_action': needs 3"):
+        import_dataset("lerobot", tmp_path / "lr", tmp_path / "back", progress=False)
+    info["sampo"]["noop_action"] = [0.0] * 3
+    info["sampo"]["action_high"] = [3.0, 3.0]
+    info_path.write_text(json.dumps(info))
+    with pytest.raises(ValueError, match=r"info.json: field 'sampo.action_low' / 'action_high'"):
         import_dataset("lerobot", tmp_path / "lr", tmp_path / "back", progress=False)
     # an empty directory is a fine --out; a folder inside the store is not
     (tmp_path / "empty").mkdir()

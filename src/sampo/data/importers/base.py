@@ -99,6 +99,9 @@ class SourceInfo:
     # export; used unless --noop or --relative-to say otherwise
     noop: list[float] | None = None
     noop_source: str | None = None
+    # the action bounds the source records (sampo's own export: the store's declared bounds, which
+    # actions are normalised with); kept where the actions lie within them
+    action_bounds: tuple[list[float], list[float]] | None = None
 
 
 @dataclass

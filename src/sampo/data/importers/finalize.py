@@ -73,6 +73,11 @@ def finalize_import(
         flat = hi - lo < 1e-6
         lo[flat] -= 1.0
         hi[flat] += 1.0
+        recorded = getattr(src_info, "action_bounds", None)
+        if recorded is not None:  # the bounds the source's model normalised with, if they hold
+            lo = np.minimum(lo, np.asarray(recorded[0], np.float64))
+            hi = np.maximum(hi, np.asarray(recorded[1], np.float64))
+            a_info["bounds"] = "as the source records them (widened where an action lies outside)"
         meta.action_low, meta.action_high = [float(x) for x in lo], [float(x) for x in hi]
         meta.action_mean = [float(x) for x in acts.mean(0)]
         meta.action_std = [float(x) for x in acts.std(0)]

@@ -131,6 +131,7 @@ class LeRobotImporter(Importer):
         return SourceInfo(
             noop=noop,
             noop_source=noop_source,
+            action_bounds=self._recorded_bounds(adim),
             source=f"LeRobotDataset {self.version} ({self.meta.get('robot_type') or 'robot'})",
             fps=float(self.meta["fps"]),
             action_dim=adim,
@@ -158,6 +159,20 @@ class LeRobotImporter(Importer):
         if noop is not None and not (len(noop) == adim and all(map(is_number, noop))):
             raise ValueError(f"{where}noop_action': needs {adim} finite numbers, got {noop!r}")
         return (None if noop is None else [float(x) for x in noop]), source
+
+    def _recorded_bounds(self, adim: int) -> tuple[list[float], list[float]] | None:
+        """The action bounds ``sampo export lerobot`` records (info.json ``sampo``), or None."""
+        rec = self.meta.get("sampo")
+        if self.action_key != "action" or not isinstance(rec, dict) or "action_low" not in rec:
+            return None
+        lo, hi = rec["action_low"], rec.get("action_high")
+        ok = [isinstance(b, list) and len(b) == adim and all(map(is_number, b)) for b in (lo, hi)]
+        if not all(ok) or any(a >= b for a, b in zip(lo, hi)):
+            raise ValueError(
+                f"{self.info_path}: field 'sampo.action_low' / 'action_high': needs {adim} "
+                f"finite numbers each, low < high, got {lo!r} / {hi!r}"
+            )
+        return [float(x) for x in lo], [float(x) for x in hi]
 
     def _split_of(self) -> dict[int, str]:
         out = {}

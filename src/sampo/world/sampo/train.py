@@ -244,6 +244,7 @@ def train_sampo(
             "data": {**asdict(d), "dir": str(Path(data).resolve())},
             "tokenizer": str(Path(tokenizer).resolve()),
         },
+        same_config=True,  # a resume under other settings is refused
     )
     result = trainer.fit()
     save_final_model(trainer, result, out, SampoModel, cfg.model, tok)  # the codebook copy too
