@@ -94,6 +94,10 @@ def test_quickstart_runs_every_stage_and_a_rerun_resumes(tmp_path, capsys):
     )
     assert again["world"]["step"] == 3
     assert again["seconds"]["tokenizer"] < 30
+    # ... nor evaluates again: the report of these weights is there (careless report C2)
+    assert again["eval"] == summary["eval"] and "done before for this model, skipped" in (
+        capsys.readouterr().out
+    )
 
 
 def test_quickstart_refuses_a_preset_typo_before_any_work(tmp_path, capsys):

@@ -83,6 +83,17 @@ def test_rollout_refuses_a_missing_episode(run, tmp_path, capsys):
     assert rc == 2 and "no episode 99" in capsys.readouterr().err
 
 
+def test_a_start_that_leaves_nothing_to_predict_names_start(run, tmp_path, capsys):
+    """careless report 2026-12-25 C6: it blamed --steps ('must be in 1 .. 0')."""
+    length = len(EpisodeStore.open(run / "data").episode(0))
+    base = ["rollout", str(run / "world" / "model"), "--data", str(run / "data"),
+            "--out", str(tmp_path / "v.mp4"), "--context", "2"]  # fmt: skip
+    assert main([*base, "--start", str(length - 2)]) == 2
+    err = capsys.readouterr().err
+    assert f"--start: must be in 0 .. {length - 3}" in err and "--steps" not in err
+    assert main([*base, "--start", str(length - 3), "--steps", "1"]) == 0
+
+
 def test_inference_options_reach_the_model_and_bad_ones_are_refused(
     run, tmp_path, capsys, monkeypatch
 ):

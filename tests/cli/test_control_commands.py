@@ -112,13 +112,16 @@ def test_bad_inputs_giveone_line_errors(pusht, tmp_path, capsys):
     assert "not gym-pusht" in err("simulate", str(run), "--data", str(task), "--out", out)
     plain = save_pusht_checkpoint(tmp_path / "plain")  # a saved model, no run config beside it
     assert "--data DIR is required" in err("plan", str(plain), "--out", out)
-    assert "simulate.policies" in err("simulate", str(run), "--out", out, "--policies", "x", "y")
-    assert "simulate.episodes" in err("simulate", str(run), "--out", out, "--episodes", "0")
-    assert "planner.samples" in err("plan", str(run), "--out", out, "--samples", "0")
+    # the flag the user typed is named, not the setting behind it (careless report 2026-12-25 C7)
+    assert "--policies: unknown" in err("simulate", str(run), "--out", out, "--policies", "x", "y")
+    assert "--episodes: must be" in err("simulate", str(run), "--out", out, "--episodes", "0")
+    assert "--samples:" in err("plan", str(run), "--out", out, "--samples", "0")
+    replan = err("plan", str(run), "--out", out, "--horizon", "2", "--replan", "3")
+    assert "--replan:" in replan and "replan_every" not in replan
     # checked before any episode runs, and nothing is left behind
-    assert "simulate.seed" in err("simulate", str(run), "--out", out, "--seed", "-5")
-    assert "plan.seed" in err("plan", str(run), "--out", out, "--seed", "-1")
-    assert "simulate.videos" in err("simulate", str(run), "--out", out, "--videos", "-1")
+    assert "--seed:" in err("simulate", str(run), "--out", out, "--seed", "-5")
+    assert "--seed:" in err("plan", str(run), "--out", out, "--seed", "-1")
+    assert "--videos:" in err("simulate", str(run), "--out", out, "--videos", "-1")
     assert "not commas" in err("simulate", str(run), "--out", out, "--policies", "hold,random")
     assert "unknown ['x']" in err("simulate", str(run), "--out", out, "--policies", "x")
     assert "--ode-steps: needs" in err("simulate", str(run), "--out", out, "--ode-steps", "1,2")

@@ -129,3 +129,16 @@ def test_a_budgeted_run_trains_on_the_faster_count_and_says_it_is_short(
     assert "CPU threads: 1" in capsys.readouterr().err
     # a warning (the CLI prints "sampo CMD: warning: ..."), not a second "[sampo] warning" prefix
     assert str(caught[0].message).startswith("time budget 0.5 min")
+
+
+def test_the_budget_left_counts_earlier_invocations_and_stops_at_zero():
+    """What the progress bar shows beside its step-count ETA under a time budget."""
+    assert TimeBudget(steps=10, budget_minutes=0.0).left() == 0.0  # no budget
+    budget = TimeBudget(steps=10, budget_minutes=1.0, wall_time=20.0)  # 20 s spent before
+    now = [100.0]
+    budget.clock = lambda: now[0]
+    budget.start()
+    now[0] += 15.0
+    assert budget.left() == 25.0
+    now[0] += 60.0
+    assert budget.left() == 0.0

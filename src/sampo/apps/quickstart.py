@@ -23,9 +23,11 @@ from pathlib import Path
 from typing import Any
 
 from sampo.core.config import load_config, read_preset
-from sampo.core.io import atomic_write_json
+from sampo.core.io import atomic_write_json, file_sha256, read_json
 from sampo.core.lock import locks_dir
 from sampo.core.outdir import check_quickstart_dir
+
+MODEL_WEIGHTS = "world_model.safetensors"  # in OUT/world/model
 
 PRESET = "pusht-quick"
 
@@ -71,6 +73,8 @@ def quickstart(
     get_protocol(protocol)
     results: dict[str, Any] = {"preset": preset, "protocol": protocol, "out": str(out.resolve())}
     summary_path = out / "quickstart.json"
+    # an earlier run's summary, read before this run's stages rewrite it
+    earlier = read_json(summary_path, "quickstart summary") if summary_path.exists() else {}
 
     def stage(name: str, started: float, value: Any) -> None:
         results[name] = value
@@ -102,6 +106,12 @@ def quickstart(
                        "clips_per_s": res.clips_per_s, "eval": res.eval})  # fmt: skip
 
     t = time.time()
+    done = _finished_eval(out, earlier, protocol)
+    if done is not None:  # rerun of a finished quickstart: the report is already there
+        banner(f"5/5 evaluate: done before for this model, skipped ({out / 'eval'})")
+        stage("eval", t, done)
+        print(json.dumps(results["eval"], indent=2, default=str))
+        return results
     banner(f"5/5 evaluate on held-out episodes (protocol {protocol}) -> {out / 'eval'}")
     metrics = evaluate(
         out / "world", out / "data", protocol, out / "eval",
@@ -112,10 +122,22 @@ def quickstart(
                   "noop_exact_zero_share", "drift_100", "agent_gain_1", "agent_gain_8",
                   "block_gain_1", "block_gain_8", "notes")}  # fmt: skip
     evaluated["one_step_test"] = one_step_check(out, world_cfg.data, cache)
+    evaluated["model_sha256"] = file_sha256(out / "world" / "model" / MODEL_WEIGHTS)
     stage("eval", t, evaluated)
     banner(f"done: report {out / 'eval' / 'report.md'}, summary {summary_path}")
     print(json.dumps(results["eval"], indent=2, default=str))
     return results
+
+
+def _finished_eval(out: Path, prev: dict, protocol: str) -> dict[str, Any] | None:
+    """The eval results of an earlier run of this quickstart (its summary ``prev``), when it has
+    them for this protocol and these world-model weights (their SHA-256) and the report is
+    there; else None."""
+    ev, weights = prev.get("eval"), out / "world" / "model" / MODEL_WEIGHTS
+    if not (isinstance(ev, dict) and (out / "eval" / "metrics.json").exists() and weights.exists()):
+        return None
+    same = prev.get("protocol") == protocol and ev.get("model_sha256") == file_sha256(weights)
+    return ev if same else None
 
 
 def one_step_check(out: Path, data_cfg, cache) -> dict[str, float]:

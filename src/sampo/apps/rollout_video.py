@@ -94,10 +94,12 @@ def rollout_video(checkpoint, data, out, cfg: RolloutVideoConfig | None = None,
         raise ValueError(f"--context: must be in 1 .. {length - 1} for episode {cfg.episode} "
                          f"of {length} frames, got {tc}")  # fmt: skip
     check_ode_steps(cfg.ode_steps, model.cfg)
-    if not 0 <= cfg.start <= length - tc:
+    # a start leaves its context frames and, without --actions, a recorded action to follow
+    last = length - tc - (actions_file is None)
+    if not 0 <= cfg.start <= last:
         raise ValueError(
-            f"--start: {cfg.start} leaves no {tc} context frames in episode {cfg.episode} "
-            f"of {length} frames"
+            f"--start: must be in 0 .. {last} for episode {cfg.episode} of {length} frames with "
+            f"{tc} context frames, got {cfg.start}"
         )
     if ep.actions is None:
         raise ValueError(f"{store.root}: episode {cfg.episode} has no actions")

@@ -12,8 +12,25 @@ Without CHECKPOINT both run the shipped model (``pretrained:pusht``), which need
 from __future__ import annotations
 
 import argparse
+import re
+from collections.abc import Callable
+from typing import Any
 
 from sampo.cli.common import add_checkpoint, add_inference, add_ode_steps, inference_overrides
+from sampo.core.config import ConfigError
+
+_KEY = re.compile(r"\b(?:simulate|plan|planner)\.([a-z_]+)")
+_FLAG = {"replan_every": "replan"}  # a setting whose flag has another name
+
+
+def _with_flags(run: Callable[[], Any]) -> Any:
+    """Run ``run``; a ConfigError naming a setting (``planner.replan_every``) names the flag the
+    user types (``--replan``) instead."""
+    try:
+        return run()
+    except ConfigError as exc:
+        flag = lambda m: "--" + _FLAG.get(m[1], m[1]).replace("_", "-")  # noqa: E731
+        raise ConfigError(_KEY.sub(flag, str(exc))) from None
 
 
 def _common(p: argparse.ArgumentParser) -> None:
@@ -129,7 +146,9 @@ def cmd_simulate(args: argparse.Namespace) -> int:
                         inference=inference_overrides(args))  # fmt: skip
     if args.policies:
         cfg.policies = list(args.policies)
-    r = simulate(args.checkpoint, args.data, args.out, cfg, progress=not args.quiet)
+    r = _with_flags(
+        lambda: simulate(args.checkpoint, args.data, args.out, cfg, progress=not args.quiet)
+    )
     print(f"{'policy':22s} {'real':>7s} {'imagined':>9s} {'|delta|':>8s}")
     for name, p in r["policies"].items():
         print(f"{name:22s} {p['real']['final_coverage']:7.3f} "
@@ -161,7 +180,9 @@ def cmd_plan(args: argparse.Namespace) -> int:
                          oracle_samples=args.oracle_samples,
                          oracle_iterations=args.oracle_iterations, methods=args.methods,
                          seed=args.seed, inference=inference)  # fmt: skip
-    r = plan(args.checkpoint, args.data, args.out, cfg, progress=not args.quiet)
+    r = _with_flags(
+        lambda: plan(args.checkpoint, args.data, args.out, cfg, progress=not args.quiet)
+    )
     for m in args.methods:
         s = r[m]
         print(f"{m:12s} final coverage {s['final_coverage']:.3f} +- {s['final_coverage_std']:.3f}"

@@ -44,6 +44,10 @@ class TimeBudget:
     def stop(self) -> None:
         self.wall_time, self._loop_start = self.now(), None
 
+    def left(self) -> float:
+        """Seconds of the budget left (0 when spent or without one)."""
+        return max(0.0, self.budget - self.now()) if self.active else 0.0
+
     def now(self) -> float:
         """Wall-clock seconds of the training loop so far, earlier invocations included."""
         if self._loop_start is None:

@@ -183,6 +183,8 @@ class Trainer:
         )
         if resume_path is not None:
             snapshot.restore(self, resume_path, stream)
+            if cfg.progress:
+                self._say(f"{self.run_dir}: resuming from {resume_path.name} (step {self.step})")
         if self.is_main:
             rundir.write_config(self.run_dir, self._config(), resumed=resume_path is not None)
         resume_step = self.step if resume_path is not None else None
@@ -271,7 +273,10 @@ class Trainer:
                     if self.step % cfg.log_every == 0 or self.step == cfg.steps:
                         last = summary.log_window(self, window)
                         window = []
-                        bar.set_postfix(loss=f"{last['loss']:.4g}", lr=f"{last['lr']:.2e}")
+                        post = {"loss": f"{last['loss']:.4g}", "lr": f"{last['lr']:.2e}"}
+                        if self.budget.active:  # the bar's ETA counts cfg.steps, not the budget
+                            post["budget_left"] = f"{self.budget.left() / 60:.1f}min"
+                        bar.set_postfix(post)
                     self._after_step(record)
                     if self.on_step is not None:
                         self.on_step(self, self.step, record)
