@@ -131,6 +131,10 @@ def test_bad_inputs_giveone_line_errors(pusht, tmp_path, capsys):
         msg = err(cmd, str(run), "--out", str(store))
         assert "holds meta.json" in msg and f"sampo {cmd} never writes into it" in msg
     assert "holds config.yaml" in err("simulate", str(run), "--out", str(run))
+    note = tmp_path / "note.txt"  # a file as --out (careless report 2026-12-25 C9: raw errno)
+    note.write_text("x")
+    for cmd in ("simulate", "plan"):
+        assert f"{note}: exists and is not a directory" in err(cmd, str(run), "--out", str(note))
     assert not (store / "parts").exists() and not (store / "ranking.json").exists()
     headless = tmp_path / "headless"
     task_model("reward_head=false").save_pretrained(headless, tokenizer=tiny_tokenizer())

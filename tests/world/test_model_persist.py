@@ -230,3 +230,22 @@ def test_a_model_saved_before_a_training_only_option_loads_with_it_off(saved):
     assert after.cfg.coarse_noise == 0.0
     for (name, p), (_, q) in zip(before.state_dict().items(), after.state_dict().items()):
         assert torch.equal(p, q), name
+
+
+def test_model_dir_says_what_a_wrong_path_is(tmp_path):
+    """careless report 2026-12-25 C15: a file, and a run's training checkpoint (final/), get a
+    message that says what they are and what to pass instead."""
+    from sampo.world.persist import model_dir
+
+    note = tmp_path / "note.txt"
+    note.write_text("x")
+    with pytest.raises(NotADirectoryError, match="note.txt: a file"):
+        model_dir(note)
+    run = tmp_path / "run"
+    (run / "model").mkdir(parents=True)
+    (run / "model" / CONFIG_FILE).write_text("{}")
+    (run / "final").mkdir()
+    (run / "final" / "state.json").write_text("{}")
+    with pytest.raises(FileNotFoundError, match=r"final: a training checkpoint.*run directory"):
+        model_dir(run / "final")
+    assert model_dir(run) == run / "model"

@@ -58,7 +58,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         choices=("auto", "float32", "bfloat16"),
         help="inference precision (default: the model's inference_dtype)",
     )
-    p.add_argument("--batch-size", type=int, default=32, help="clips per rollout batch")
+    p.add_argument("--batch-size", type=int, default=32, help="clips per rollout batch (32)")
     p.add_argument(
         "--metrics-cache",
         metavar="DIR",

@@ -38,16 +38,25 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("format", choices=list(FORMATS), help="source format")
     p.add_argument("src", metavar="SRC", help="source folder or file")
     p.add_argument("--out", metavar="DIR", required=True, help="episode store to write")
-    p.add_argument("--resize", type=int, metavar="N", help="centre-crop to a square, resize to NxN")
+    p.add_argument(
+        "--resize",
+        type=int,
+        metavar="N",
+        help="centre-crop to a square, resize to NxN (default: keep)",
+    )
     p.add_argument("--camera", metavar="KEY", help="camera / view to import (format default)")
-    p.add_argument("--limit", type=int, metavar="N", help="import only the first N episodes")
+    p.add_argument(
+        "--limit", type=int, metavar="N", help="import only the first N episodes (default: all)"
+    )
     p.add_argument(
         "--relative-to",
         metavar="KEY",
         help="store action - state[KEY] (raw action kept as actions_raw); a_∅ = 0",
     )
     p.add_argument("--noop", type=_floats, metavar="A,B,..", help="explicit no-op action a_∅")
-    p.add_argument("--fps", type=float, help="frame rate, for sources that do not record it")
+    p.add_argument(
+        "--fps", type=float, help="frame rate, for sources that do not record it (no default)"
+    )
     p.add_argument(
         "--test-split",
         default="test",
@@ -68,16 +77,19 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="pad/truncate actions to N dimensions (RoboNet; default: the largest)",
     )
     p.add_argument(
-        "--max-length", type=int, metavar="N", help="cut episodes into pieces of N frames"
+        "--max-length",
+        type=int,
+        metavar="N",
+        help="cut episodes into pieces of N frames (default: uncut)",
     )
     p.add_argument(
         "--tolerance",
         type=float,
         default=1e-3,
         metavar="S",
-        help="seconds between a table timestamp and its video frame (LeRobot)",
+        help="seconds between a table timestamp and its video frame (LeRobot; 0.001)",
     )
-    p.add_argument("--seed", type=int, default=0, help="seed of the drawn val/test splits")
+    p.add_argument("--seed", type=int, default=0, help="seed of the drawn val/test splits (0)")
     p.add_argument(
         "--protocol",
         metavar="NAME",

@@ -23,13 +23,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     add_checkpoint(p)
     p.add_argument("--data", metavar="DIR", required=True, help="episode store")
-    p.add_argument("--episode", type=int, default=0, metavar="N", help="episode index")
+    p.add_argument("--episode", type=int, default=0, metavar="N", help="episode index (0)")
     p.add_argument("--out", metavar="OUT.mp4", required=True, help="video to write")
     p.add_argument("--actions", metavar="FILE", help="actions to imagine under (.npy / .json)")
-    p.add_argument("--start", type=int, default=0, metavar="T", help="first context frame")
+    p.add_argument("--start", type=int, default=0, metavar="T", help="first context frame (0)")
     p.add_argument("--steps", type=int, metavar="K", help="imagined frames (default: all)")
-    p.add_argument("--context", type=int, default=2, metavar="TC", help="real context frames")
-    p.add_argument("--seed", type=int, default=0, help="sampling seed")
+    p.add_argument("--context", type=int, default=2, metavar="TC", help="real context frames (2)")
+    p.add_argument("--seed", type=int, default=0, help="sampling seed (0)")
     add_ode_steps(p)
     p.add_argument(
         "--dtype",

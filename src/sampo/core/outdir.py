@@ -16,6 +16,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from sampo.core.lock import prepare_dir
+
 STORE = ("meta.json", "episodes")
 CACHE = ("cache.json",)
 SAVED_MODEL = ("world_model.json", "tokenizer.json")
@@ -80,6 +82,7 @@ def check_results_dir(out: str | Path, command: str) -> None:
     """Refuse (ValueError naming the file) an output directory of ``sampo simulate`` / ``sampo
     plan`` (``command``) that holds a dataset, latent cache, saved model, training run or
     quickstart: their result files and ``parts/`` would be scattered through it."""
+    prepare_dir(out)  # a file named as --out: one line, not the errno of OUT/parts
     _refuse(out, STORE + CACHE + SAVED_MODEL + RUN + QUICKSTART,
             f"a dataset, cache, model or run directory; {command} never writes into it",
             "-" + command.split()[-1])  # fmt: skip

@@ -83,6 +83,16 @@ def model_dir(path) -> Path:
             return cand
     if not path.exists():
         raise FileNotFoundError(f"{path}: checkpoint not found")
+    if path.is_file():
+        raise NotADirectoryError(
+            f"{path}: a file; a world model is a directory (WorldModel.save_pretrained's, or a "
+            "`sampo train` run directory)"
+        )
+    if (path / "state.json").exists() and (path.parent / "model" / CONFIG_FILE).exists():
+        raise FileNotFoundError(
+            f"{path}: a training checkpoint (weights and optimiser state); the run's saved model "
+            f"is {path.parent / 'model'}: pass it or the run directory {path.parent}"
+        )
     raise FileNotFoundError(
         f"{path}: no {CONFIG_FILE} here or in {path / 'model'}; pass a directory written by "
         "WorldModel.save_pretrained or a `sampo train` run directory"
