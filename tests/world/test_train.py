@@ -210,7 +210,8 @@ def test_init_starts_from_a_saved_models_weights_and_refuses_another_network(wor
     assert added and all(k.startswith("renderer.fine_proj.") and not state[k].any() for k in added)
     assert all(torch.equal(v, state[k]) for k, v in src.items())
     wider = load_world_config(None, [*TINY, *quiet, "model.renderer_dim=48"])
-    with pytest.raises(ValueError, match="world_model.safetensors"):
+    # the config that needs the other shape is this run's, not the --init model's json
+    with pytest.raises(ValueError, match=r"world_model.safetensors: .* this run's model config"):
         train_world_model(world / "data", world / "init-wider", world / "tok", wider,
                           cache=world / "latents", init=base)  # fmt: skip
     meta = json.loads((base / "model" / "world_model.json").read_text())

@@ -114,10 +114,11 @@ def state_fingerprint(config: dict, state: dict[str, Any]) -> str:
 
 
 def load_checked_state(
-    weights: Path, model: Any, what: str, config_file: Path, zero_init_missing: tuple = ()
+    weights: Path, model: Any, what: str, config_file: Path | str, zero_init_missing: tuple = ()
 ) -> list[str]:
     """Load the safetensors file ``weights`` into ``model`` after checking it: present, readable,
-    the tensors the model's config (from ``config_file``) needs with their shapes, all finite.
+    the tensors the model's config (from ``config_file``, or a ``str`` saying where the config
+    came from) needs with their shapes, all finite.
     Every error names the file; ``what`` names the kind of weights ("tokenizer", ...).
     ``zero_init_missing``: name prefixes of tensors the file may lack where the model's value is
     all zeros (an addition that starts as the network without it); returns the names so kept."""
@@ -140,6 +141,7 @@ def load_checked_state(
     except (SafetensorError, OSError, lzma.LZMAError) as exc:
         raise ValueError(f"{weights}: corrupt {what} weights ({exc})") from None
     expected = model.state_dict()
+    needs = config_file if isinstance(config_file, str) else f"the config in {config_file}"
     missing = sorted(set(expected) - set(state))
     kept = [k for k in missing if k.startswith(tuple(zero_init_missing)) and not expected[k].any()]
     missing = [k for k in missing if k not in kept]
@@ -149,8 +151,8 @@ def load_checked_state(
     for name, t in state.items():
         if t.shape != expected[name].shape:
             raise ValueError(
-                f"{weights}: tensor {name!r} has shape {tuple(t.shape)}, the config in "
-                f"{config_file} needs {tuple(expected[name].shape)}"
+                f"{weights}: tensor {name!r} has shape {tuple(t.shape)}, {needs} needs "
+                f"{tuple(expected[name].shape)}"
             )
         if t.is_floating_point() and not torch.isfinite(t).all():
             raise ValueError(f"{weights}: tensor {name!r} holds NaN or inf")

@@ -35,7 +35,8 @@ def load_init(model, init: str | Path, tokenizer_fingerprint: str) -> Path:
             f"tokenizer is {tokenizer_fingerprint}: --init needs the tokenizer it was trained with"
         )
     kept = load_checked_state(
-        directory / WEIGHTS_FILE, model, "--init world-model", directory / CONFIG_FILE,
+        directory / WEIGHTS_FILE, model, "--init world-model",
+        "this run's model config (its preset and model.* overrides)",
         zero_init_missing=ZERO_INIT_ADDITIONS,
     )  # fmt: skip
     if kept:
