@@ -333,3 +333,12 @@ def test_plan_flags_win_over_vp2_and_the_defaults(monkeypatch, tmp_path, flags, 
 def test_plan_refuses_a_method_given_twice(tmp_path, capsys):
     code = main(["plan", "ckpt", "--out", str(tmp_path / "p"), "--methods", "random", "random"])
     assert code == 2 and "--methods: each method once" in capsys.readouterr().err
+
+
+def test_the_oracle_budget_is_checked_only_where_the_oracle_runs():
+    """careless report 2026-12-25: --oracle-samples 0 was refused with --methods random."""
+    from sampo.evaluation.mpc_eval import PlanEvalConfig
+
+    PlanEvalConfig(methods=["random"], oracle_samples=0).validate()
+    with pytest.raises(ConfigError, match="oracle_samples"):
+        PlanEvalConfig(methods=["random", "oracle"], oracle_samples=0).validate()

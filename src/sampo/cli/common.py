@@ -115,7 +115,7 @@ def add_ode_steps(p: argparse.ArgumentParser, flag: str = "--ode-steps", default
                   help: str = "ODE steps per scale (default: the model's)") -> None:  # fmt: skip
     """``--ode-steps N [N ...]``: ODE steps per scale, also written ``N,N,..`` (the command line
     joins the spaced form first, :func:`join_ode_steps`); ``model`` is the command's default."""
-    p.add_argument(flag, action=_OdeSteps, default=default, metavar="N",
+    p.add_argument(flag, action=_OdeSteps, default=default, metavar="'N N ..'",
                    help=f"{help}; written 2 2 2 2 or 2,2,2,2")  # fmt: skip
 
 

@@ -99,7 +99,8 @@ class PlanEvalConfig:
         bad = [m for m in self.methods if m not in METHODS]
         if bad or not self.methods:
             raise ConfigError(f"plan.methods: choose from {', '.join(METHODS)}, got {bad}")
-        if self.oracle_samples < 2 or self.oracle_iterations < 1:
+        oracle = "oracle" in self.methods  # its budget matters only where it runs
+        if oracle and (self.oracle_samples < 2 or self.oracle_iterations < 1):
             raise ConfigError("plan.oracle_samples must be >= 2, plan.oracle_iterations >= 1")
         self.planner_config().validate()
 
