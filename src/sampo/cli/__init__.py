@@ -119,7 +119,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def _quiet_interrupts(unraisable) -> None:
     """A Ctrl-C / SIGTERM that a C callback dropped (cffi prints it as 'Exception ignored'): no
-    traceback, the request is honoured at the next episode (sampo.core.stop_request)."""
+    traceback, the request is honoured after the simulator step (sampo.core.stop_request)."""
     if not isinstance(unraisable.exc_value, KeyboardInterrupt):
         sys.__unraisablehook__(unraisable)
 

@@ -4,8 +4,8 @@ A command's handler raises at once (``Terminated`` for SIGTERM, ``KeyboardInterr
 so the work unwinds like Ctrl-C: directory locks are released and atomic writes left whole. A
 signal that lands inside a C callback (pymunk's debug drawing, through cffi, renders every
 gym-pusht frame) has its exception printed and dropped by cffi, and the work would run on to its
-end; so the handler also records the signal, and long loops call :func:`raise_if_requested`
-between their units of work (an episode), where the request is honoured.
+end; so the handler also records the signal, and the loops that step the simulator call
+:func:`raise_if_requested` after each step, where the request is honoured.
 """
 
 from __future__ import annotations

@@ -251,12 +251,10 @@ def collect_pusht(
         for job in todo:
             _collect_one(job)
             bar.update(1)
-            stop_request.raise_if_requested()  # a signal pymunk's callback swallowed
     else:
         with mp.get_context("spawn").Pool(min(cfg.workers, len(todo))) as pool:
             for _ in pool.imap_unordered(_collect_one, todo):
                 bar.update(1)
-                stop_request.raise_if_requested()
     bar.close()
     finalize_store(out, meta, cfg.val_fraction, cfg.test_fraction, cfg.seed)
     summary = dataset_summary(EpisodeStore.open(out))

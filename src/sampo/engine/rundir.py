@@ -17,6 +17,13 @@ from sampo.core.io import atomic_write_text, read_json
 from sampo.engine import checkpoint as ckpt
 
 
+def has_checkpoint(run_dir: str | Path) -> bool:
+    """Whether ``run_dir`` holds a checkpoint (``checkpoints/step_*`` or ``final/``): a run that
+    was started, whose directory a new run would continue or be refused over."""
+    run_dir = Path(run_dir)
+    return bool(ckpt.list_checkpoints(run_dir / "checkpoints")) or (run_dir / "final").is_dir()
+
+
 def find_resume(run_dir: Path, resume: str) -> Path | None:
     """The checkpoint to continue from: ``auto`` the newest valid one under ``checkpoints/`` or
     ``final/`` (None for a new run), ``none`` a fresh run (refused over an existing one), or the
@@ -24,7 +31,7 @@ def find_resume(run_dir: Path, resume: str) -> Path | None:
     run_dir = Path(run_dir)
     root, final = run_dir / "checkpoints", run_dir / "final"
     if resume == "none":
-        if ckpt.list_checkpoints(root) or final.exists():
+        if has_checkpoint(run_dir):
             raise ValueError(
                 f"{run_dir}: already holds checkpoints; use resume=auto to continue that run, "
                 "or another run directory"
@@ -84,7 +91,7 @@ def check_same_config(run_dir: Path, data: dict[str, Any]) -> None:
             f"{path}: holds a run of another kind (sections: {kept}; this run needs "
             f"{', '.join(missing)}); choose another --out"
         )
-    changed = [f"{k}: {a!r} -> {b!r}" for k, a, b in changed_settings(run_dir, data)]
+    changed = [f"{k}: {a!r} -> {b!r}" for k, a, b in changed_settings(old, data)]
     if changed:
         raise ValueError(
             f"{path}: the run in this directory used other settings ({'; '.join(changed)}); "
@@ -94,11 +101,11 @@ def check_same_config(run_dir: Path, data: dict[str, Any]) -> None:
         )
 
 
-def changed_settings(run_dir: Path, data: dict[str, Any]) -> list[tuple[str, Any, Any]]:
-    """(key, recorded, now) for each setting of ``data`` that differs from the run's
-    ``config.yaml``; keys a run of an older sampo did not record are not changes; per-invocation
+def changed_settings(old: dict[str, Any], data: dict[str, Any]) -> list[tuple[str, Any, Any]]:
+    """(key, recorded, now) for each setting of ``data`` that differs from ``old`` (the run's
+    ``config.yaml``); keys a run of an older sampo did not record are not changes; per-invocation
     settings (``PER_INVOCATION``) and input locations (``_WHERE``) may change."""
-    before, now = _flat(read_config(run_dir)), _flat(data)
+    before, now = _flat(old), _flat(data)
     return [
         (k, before[k], v)
         for k, v in now.items()
@@ -113,7 +120,7 @@ def write_config(run_dir: Path, data: dict[str, Any], resumed: bool) -> None:
     the settings that changed since the last invocation."""
     path = Path(run_dir) / "config.yaml"
     if resumed and path.exists():
-        changed = [k for k, _, _ in changed_settings(run_dir, data)]
+        changed = [k for k, _, _ in changed_settings(read_config(run_dir), data)]
         if changed:
             warnings.warn(
                 f"{path}: resuming with changed settings: {', '.join(changed)}",

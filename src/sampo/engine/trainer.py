@@ -231,7 +231,7 @@ class Trainer:
         if self.is_main:
             self.run_dir.mkdir(parents=True, exist_ok=True)
         done = None
-        if self.same_config and cfg.resume == "auto" and rundir.find_resume(self.run_dir, "auto"):
+        if self.same_config and cfg.resume == "auto" and rundir.has_checkpoint(self.run_dir):
             rundir.check_same_config(self.run_dir, self._config())
         if cfg.resume != "none":
             done = rundir.completed_summary(self.run_dir, cfg.steps, cfg.time_budget_minutes)

@@ -44,6 +44,7 @@ from sampo.core.outdir import check_run_dir
 from sampo.engine import checkpoint as ckpt
 from sampo.engine.config import TrainConfig
 from sampo.engine.logger import RunLogger
+from sampo.engine.rundir import has_checkpoint
 from sampo.engine.state import StepHook, TrainResult
 from sampo.engine.trainer import Trainer
 from sampo.tokenizer.autoencoder import Tokenizer
@@ -115,8 +116,7 @@ def _finished_run(out: Path, cfg: TokenizerTrainConfig, data_fp: str) -> dict[st
             "version cannot resume; choose another --out"
         )
     results = (out / "metrics.json").exists() or (out / TOKENIZER_DIR).exists()
-    started = bool(ckpt.list_checkpoints(out / "checkpoints")) or (out / "final").is_dir()
-    if not (results or started):
+    if not (results or has_checkpoint(out)):
         return None  # nothing to resume: a new run (config.yaml and log.jsonl are rewritten)
     path = out / "config.yaml"
     stored = yaml.safe_load(path.read_text()) if path.exists() else None

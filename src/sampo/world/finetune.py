@@ -14,8 +14,7 @@ import warnings
 from pathlib import Path
 
 from sampo.core.io import load_checked_state
-from sampo.engine import checkpoint as ckpt
-from sampo.engine.rundir import read_config
+from sampo.engine.rundir import has_checkpoint, read_config
 from sampo.world.persist import CONFIG_FILE, WEIGHTS_FILE, model_dir, read_model_meta
 
 # name prefixes of the tensors that network options add at zero initialisation
@@ -55,9 +54,7 @@ def init_record(init: str | Path | None, out: str | Path, resume: str = "auto") 
     a checkpoint path given as ``resume`` (whose origin is not traced)."""
     if init is not None:
         return str(Path(init).resolve())
-    out = Path(out)
-    resumable = ckpt.list_checkpoints(out / "checkpoints") or (out / "final").is_dir()
-    if resume != "auto" or not resumable:
+    if resume != "auto" or not has_checkpoint(out):
         return None
     recorded = read_config(out).get("init")
     return recorded if isinstance(recorded, str) else None
