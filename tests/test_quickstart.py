@@ -67,13 +67,19 @@ TINY_PROTOCOL = {"name": "tiny", "context": 2, "horizon": 4, "num_videos": 2, "s
 
 def test_quickstart_runs_every_stage_and_a_rerun_resumes(tmp_path, capsys):
     preset, protocol = tmp_path / "tiny.yaml", tmp_path / "tiny-protocol.yaml"
-    preset.write_text(yaml.safe_dump(TINY_PRESET))
+    # the preset's world model would train 9 steps and the data have 12 episodes: the overrides
+    # on the command line (the same key=value style as every command's) set 3 and 10
+    longer = dict(TINY_PRESET, train={**TINY_PRESET["train"], "steps": 9},
+                  collect={**TINY_PRESET["collect"], "episodes": 12})  # fmt: skip
+    preset.write_text(yaml.safe_dump(longer))
     protocol.write_text(yaml.safe_dump(TINY_PROTOCOL))
     out = tmp_path / "qs"
+    overrides = ["train.steps=3", "collect.episodes=10"]
     args = ["quickstart", "--out", str(out), "--preset", str(preset), "--protocol",
-            str(protocol), "--quiet"]  # fmt: skip
+            str(protocol), "--quiet", *overrides]  # fmt: skip
     assert main(args) == 0
     summary = json.loads((out / "quickstart.json").read_text())
+    assert summary["overrides"] == overrides and summary["preset"] == str(preset.resolve())
     assert summary["data"]["episodes"] == 10
     assert summary["tokenizer"]["steps"] == 6 and "psnr" in summary["tokenizer"]
     assert summary["latents"]["frames"] == 10 * 21
@@ -107,3 +113,37 @@ def test_quickstart_refuses_a_preset_typo_before_any_work(tmp_path, capsys):
     out = tmp_path / "qs"
     assert main(["quickstart", "--out", str(out), "--preset", str(preset), "--quiet"]) == 2
     assert "planer" in capsys.readouterr().err and not out.exists()
+
+
+def test_quickstart_overrides_reach_each_stage_and_name_their_section():
+    import pytest
+
+    from sampo.apps.quickstart_config import quickstart_configs
+    from sampo.core.config import ConfigError
+
+    cfgs = quickstart_configs(
+        "pusht-quick",
+        ["collect.episodes=7", "collect.seed=3", "tokenizer.train.steps=1100",
+         "encode.batch_size=5", "train.steps=1300", "model.planner_depth=2", "data.horizon=5"],
+        seed=9,
+    )  # fmt: skip
+    assert (cfgs.collect.episodes, cfgs.collect.seed) == (7, 9)  # --seed wins over collect.seed
+    assert cfgs.tokenizer.train.steps == 1100 and cfgs.encode.batch_size == 5
+    assert cfgs.world.train.steps == 1300 and cfgs.world.model.planner_depth == 2
+    assert cfgs.world.data.horizon == 5
+    default = quickstart_configs("pusht-quick")
+    assert default.tokenizer.train.steps != 1100 and default.world.train.steps != 1300
+    # an override without its section, or with a key the section lacks, fails naming it
+    with pytest.raises(ConfigError, match=r"'steps=3'.*starts with the preset section"):
+        quickstart_configs("pusht-quick", ["steps=3"])
+    with pytest.raises(ConfigError, match=r"section 'collect'.*epsiodes"):
+        quickstart_configs("pusht-quick", ["collect.epsiodes=3"])
+    with pytest.raises(ConfigError, match="expected section.key=value"):
+        quickstart_configs("pusht-quick", ["train.steps"])
+
+
+def test_quickstart_refuses_a_bad_override_before_any_work(tmp_path, capsys):
+    out = tmp_path / "qs"
+    assert main(["quickstart", "--out", str(out), "--quiet", "tokenizer.train.stpes=3"]) == 2
+    err = capsys.readouterr().err
+    assert "stpes" in err and len(err.strip().splitlines()) == 1 and not out.exists()

@@ -216,13 +216,13 @@ def test_usage_errors_name_the_command_and_what_is_missing(tmp_path, capsys):
     line = one_line_error(capsys, "eval", str(odd), "--data", str(tmp_path), "--out",
                           str(tmp_path / "ev"))  # fmt: skip
     assert "lr=1e-3: checkpoint not found" in line
-    cases = [(["quickstart", "--out", str(tmp_path / "q"), "train.steps=2"], "quickstart"),
-             (["collect", "pusht", "--out", str(tmp_path / "c"), "steps"], "collect")]  # fmt: skip
-    for argv, prog in cases:
-        with pytest.raises(SystemExit):
-            main(argv)
-        err = capsys.readouterr().err
-        assert f"sampo {prog}: error: unrecognized arguments:" in err, err
+    with pytest.raises(SystemExit):
+        main(["collect", "pusht", "--out", str(tmp_path / "c"), "steps"])
+    err = capsys.readouterr().err
+    assert "sampo collect: error: unrecognized arguments:" in err, err
+    # quickstart takes section.key=value overrides since careless report C14; a stray word is one
+    line = one_line_error(capsys, "quickstart", "--out", str(tmp_path / "q"), "steps")
+    assert "override 'steps': expected section.key=value" in line
     assert not list(tmp_path.iterdir())
 
 
@@ -342,3 +342,13 @@ def test_the_oracle_budget_is_checked_only_where_the_oracle_runs():
     PlanEvalConfig(methods=["random"], oracle_samples=0).validate()
     with pytest.raises(ConfigError, match="oracle_samples"):
         PlanEvalConfig(methods=["random", "oracle"], oracle_samples=0).validate()
+
+
+def test_importing_a_sampo_store_says_it_is_one(tmp_path, capsys):
+    """Careless report C15: a sampo store given to `sampo import` is named as one, whatever the
+    format asked for, instead of "meta/info.json not found"."""
+    store = write_pusht_store(tmp_path / "data", episodes=2, steps=4)
+    for fmt in ("lerobot", "video"):
+        line = one_line_error(capsys, "import", fmt, str(store), "--out", str(tmp_path / fmt))
+        assert "already a sampo episode store" in line and str(store) in line
+        assert not (tmp_path / fmt).exists()

@@ -121,3 +121,31 @@ def test_sigterm_releases_the_lock_and_the_rerun_resumes(tmp_path):
     assert rerun.returncode == 0 and "stale lock" not in rerun.stderr, rerun.stderr
     assert "collect" not in rerun.stderr  # --quiet: no progress bar
     assert len(list(out.glob("episodes/*/episode.json"))) == 30
+
+
+def test_ctrl_c_on_the_process_group_stops_a_pooled_collect_in_one_line(tmp_path):
+    """Ctrl-C in a terminal reaches every process of the group: the collection workers leave it
+    to the main process, so the user sees one line, not a traceback per worker (careless
+    report C8), and the rerun completes the store."""
+    import signal
+    import time
+
+    out = tmp_path / "data"
+    env = {**os.environ, "PYTHONPATH": f"{SRC}{os.pathsep}{os.environ.get('PYTHONPATH', '')}",
+           "OMP_NUM_THREADS": "1"}  # fmt: skip
+    cmd = [sys.executable, "-m", "sampo.cli", "collect", "pusht", "--out", str(out),
+           "--episodes", "12", "--steps", "10", "--workers", "2", "--quiet"]  # fmt: skip
+    proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True, env=env,
+                            start_new_session=True)  # fmt: skip
+    deadline = time.time() + 120
+    while not list(out.glob("episodes/*/episode.json")) and time.time() < deadline:
+        time.sleep(0.1)
+    os.killpg(proc.pid, signal.SIGINT)  # what the terminal does on Ctrl-C
+    err = proc.communicate(timeout=60)[1]
+    assert proc.returncode == 130, err
+    assert err.strip().splitlines() == [
+        "sampo collect: interrupted; rerun the same command to resume"
+    ], err
+    rerun = subprocess.run(cmd, capture_output=True, text=True, env=env)
+    assert rerun.returncode == 0, rerun.stderr
+    assert len(list(out.glob("episodes/*/episode.json"))) == 12

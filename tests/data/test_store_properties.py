@@ -25,8 +25,8 @@ from hypothesis import strategies as st
 
 from sampo.cli import main
 from sampo.data.meta import DatasetMeta
-from sampo.data.pusht import dataset_summary
 from sampo.data.store import CorruptEpisodeError, EpisodeStore, write_episode, write_meta
+from sampo.data.summary import dataset_summary
 
 EPISODES = 3
 LENGTHS = (5, 6, 7)

@@ -4,12 +4,14 @@ Stages, each a plain function of its own module and each resumable (rerunning th
 finished stages and continues an interrupted one from its last checkpoint):
 
 1. ``data``: collect PushT episodes from the real ``gym-pusht`` simulator (``collect`` section of
-   the preset, ``--episodes`` / ``--seed`` on top);
+   the preset, ``collect.*`` overrides and ``--episodes`` / ``--seed`` on top);
 2. ``tokenizer``: train the continuous pyramidal tokenizer (``tokenizer`` section);
 3. ``latents``: encode every frame into the latent cache;
 4. ``world``: train the SAMPO++ world model on the cache (``model`` / ``train`` / ``data``);
 5. ``eval``: ``sampo eval`` on the held-out test episodes (protocol ``pusht``, or ``--protocol``).
 
+Overrides take ``section.key=value`` on the preset's sections (``train.steps=500``,
+``tokenizer.train.steps=300``; :mod:`sampo.apps.quickstart_config`).
 Everything lands in ``--out`` (default ``runs/quickstart``); ``OUT/quickstart.json`` collects the
 results of every stage (written after each one). The default preset ``pusht-quick`` is sized for
 a 2-core CPU: about 15 minutes of tokenizer and 20 of world-model training.
@@ -22,26 +24,14 @@ import time
 from pathlib import Path
 from typing import Any
 
-from sampo.core.config import load_config, read_preset
+from sampo.apps.quickstart_config import PRESET, preset_record, quickstart_configs
 from sampo.core.io import atomic_write_json, file_sha256, read_json
 from sampo.core.lock import locks_dir
 from sampo.core.outdir import check_quickstart_dir
 
 MODEL_WEIGHTS = "world_model.safetensors"  # in OUT/world/model
 
-PRESET = "pusht-quick"
-
-
-def _collect_config(raw: dict[str, Any], episodes: int | None, seed: int | None):
-    """The preset's ``collect`` section (defaults where it has none), then the command line."""
-    from sampo.data.pusht import CollectConfig
-
-    cfg = load_config(CollectConfig, base=dict(raw.get("collect") or {}))
-    if episodes is not None:
-        cfg.episodes = episodes
-    if seed is not None:
-        cfg.seed = seed
-    return cfg
+__all__ = ["PRESET", "build_inputs", "one_step_check", "quickstart"]
 
 
 @locks_dir("out", "sampo quickstart")
@@ -52,26 +42,26 @@ def quickstart(
     preset: str = PRESET,
     protocol: str = "pusht",
     progress: bool = True,
+    overrides: list[str] | None = None,
 ) -> dict[str, Any]:
     """Run the whole pipeline into ``out``; returns (and writes to OUT/quickstart.json) the results
-    of each stage."""
+    of each stage. ``overrides``: ``section.key=value`` on the preset
+    (:mod:`sampo.apps.quickstart_config`)."""
     from sampo.evaluation.evaluate import EvalOptions, evaluate
     from sampo.evaluation.protocols import get_protocol
-    from sampo.tokenizer.cache import EncodeConfig
-    from sampo.tokenizer.config import load_tokenizer_config
     from sampo.tokenizer.train import TrainingInterrupted
-    from sampo.world.train import load_world_config, train_world_model
+    from sampo.world.train import train_world_model
 
     out = Path(out)
     check_quickstart_dir(out)
-    # Read every section first: a typo in the preset fails here, before any work starts.
-    raw = read_preset(preset)
-    collect_cfg = _collect_config(raw, episodes, seed)
-    tok_cfg = load_tokenizer_config(preset)
-    enc_cfg = load_config(EncodeConfig, base=dict(raw.get("encode") or {}))
-    world_cfg = load_world_config(preset)
+    # Read every section first: a typo in the preset or an override fails here, before any work.
+    cfgs = quickstart_configs(preset, overrides, episodes, seed)
+    world_cfg = cfgs.world
     get_protocol(protocol)
-    results: dict[str, Any] = {"preset": preset, "protocol": protocol, "out": str(out.resolve())}
+    results: dict[str, Any] = {
+        "preset": preset_record(preset), "overrides": list(overrides or []),
+        "protocol": protocol, "out": str(out.resolve()),
+    }  # fmt: skip
     summary_path = out / "quickstart.json"
     # an earlier run's summary, read before this run's stages rewrite it
     earlier = read_json(summary_path, "quickstart summary") if summary_path.exists() else {}
@@ -84,7 +74,7 @@ def quickstart(
     def banner(text: str) -> None:
         print(f"\n== quickstart: {text}", flush=True)
 
-    cache = _build(out, collect_cfg, tok_cfg, enc_cfg, progress, banner, stage)
+    cache = _build(out, cfgs.collect, cfgs.tokenizer, cfgs.encode, progress, banner, stage)
 
     t = time.time()
     banner(f"4/5 train the world model -> {out / 'world'}")
@@ -198,17 +188,11 @@ def _build(out: Path, collect_cfg, tok_cfg, enc_cfg, progress: bool, banner, sta
 def build_inputs(out: str | Path, preset: str = PRESET, progress: bool = True) -> dict[str, Path]:
     """The data, tokenizer and latent cache of the quickstart (stages 1-3) into ``out``, resumable:
     what other pipelines (``sampo reproduce table5``) share between their runs."""
-    from sampo.tokenizer.cache import EncodeConfig
-    from sampo.tokenizer.config import load_tokenizer_config
-
     out = Path(out)
-    raw = read_preset(preset)
-    collect_cfg = _collect_config(raw, None, None)
-    tok_cfg = load_tokenizer_config(preset)
-    enc_cfg = load_config(EncodeConfig, base=dict(raw.get("encode") or {}))
+    cfgs = quickstart_configs(preset)
 
     def banner(text: str) -> None:
         print(f"\n== {text}", flush=True)
 
-    _build(out, collect_cfg, tok_cfg, enc_cfg, progress, banner, lambda *_: None)
+    _build(out, cfgs.collect, cfgs.tokenizer, cfgs.encode, progress, banner, lambda *_: None)
     return {"data": out / "data", "tokenizer": out / "tokenizer", "latents": out / "latents"}

@@ -7,9 +7,9 @@ import json
 
 from sampo.cli.common import add_common, require
 from sampo.core.config import load_config
-from sampo.data.pusht import CollectConfig, collect_pusht, dataset_summary
+from sampo.data.pusht import CollectConfig, collect_pusht
 from sampo.data.store import EpisodeStore
-from sampo.data.summary import format_summary
+from sampo.data.summary import dataset_summary, format_summary
 
 
 def register(sub: argparse._SubParsersAction) -> None:

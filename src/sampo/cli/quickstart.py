@@ -13,7 +13,10 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="the main job on PushT: collect, train tokenizer and world model, evaluate",
         description="The whole pipeline on the built-in PushT default: collect episodes from the "
         "real gym-pusht simulator, train the tokenizer, encode the latent cache, train the "
-        "world model, evaluate it on held-out episodes. Rerunning resumes. Results: "
+        "world model, evaluate it on held-out episodes. Overrides take section.key=value on the "
+        "preset's sections: collect.*, tokenizer.*, encode.*, and the world model's model.*, "
+        "train.*, data.*, rollout.* (train.steps=500 tokenizer.train.steps=300 "
+        "collect.steps=100). Rerunning resumes (rerun with the same overrides). Results: "
         "OUT/quickstart.json, the report OUT/eval/report.md.",
     )
     p.add_argument(
@@ -29,9 +32,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=None, help="collection seed")
     p.add_argument("--protocol", default="pusht", help="evaluation protocol (default pusht)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.add_argument(
+        "overrides", nargs="*", metavar="section.key=value", help="overrides on the preset"
+    )
     p.set_defaults(func=_cmd)
 
 
 def _cmd(a: argparse.Namespace) -> int:
-    quickstart(a.out, a.episodes, a.seed, a.preset, a.protocol, progress=not a.quiet)
+    quickstart(
+        a.out, a.episodes, a.seed, a.preset, a.protocol, progress=not a.quiet,
+        overrides=a.overrides,
+    )  # fmt: skip
     return 0

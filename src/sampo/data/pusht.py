@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import multiprocessing as mp
+import signal
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -28,7 +29,6 @@ from sampo.core import stop_request
 from sampo.core.config import ConfigError
 from sampo.core.io import atomic_write_json
 from sampo.core.lock import locks_dir
-from sampo.data.actions import ActionNormalizer
 from sampo.data.meta import DatasetMeta, EpisodeRecord
 from sampo.data.pusht_policies import POLICIES, SceneState, block_centroid, make_policy
 from sampo.data.splits import make_splits
@@ -40,6 +40,7 @@ from sampo.data.store import (
     write_episode,
     write_meta,
 )
+from sampo.data.summary import dataset_summary
 
 WORKSPACE = 512.0
 
@@ -170,6 +171,12 @@ def rollout_episode(cfg: CollectConfig, index: int) -> dict[str, np.ndarray]:
     }
 
 
+def _worker_init() -> None:
+    """A collection worker ignores SIGINT: the terminal sends Ctrl-C to the whole process group,
+    and a worker's KeyboardInterrupt would print its traceback (careless report C8)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def _collect_one(job: tuple[CollectConfig, int, str]) -> int:
     cfg, index, out = job
     ep = rollout_episode(cfg, index)
@@ -252,7 +259,11 @@ def collect_pusht(
             _collect_one(job)
             bar.update(1)
     else:
-        with mp.get_context("spawn").Pool(min(cfg.workers, len(todo))) as pool:
+        # the workers leave Ctrl-C to this process, which stops them (the pool's exit
+        # terminates them) and reports it in one line; a half-written episode is cleaned up
+        # on the rerun (clean_partial_episodes above)
+        ctx = mp.get_context("spawn")
+        with ctx.Pool(min(cfg.workers, len(todo)), initializer=_worker_init) as pool:
             for _ in pool.imap_unordered(_collect_one, todo):
                 bar.update(1)
     bar.close()
@@ -283,45 +294,3 @@ def finalize_store(
     meta.complete = True
     write_meta(out, meta)
     return meta
-
-
-def dataset_summary(store: EpisodeStore) -> dict[str, Any]:
-    """Episodes, frames, action statistics, share of no-op steps, mean reward, success rate."""
-    m = store.meta
-    s: dict[str, Any] = {
-        "path": str(store.root),
-        "episodes": len(store),
-        "frames": sum(len(store.episode(i)) for i in store.indices),
-        "action_dim": m.action_dim,
-        "action_names": m.action_names,
-        "image_shape": list(m.image_shape),
-        "fps": m.fps,
-        "noop_action": m.noop_action,
-        "noop_source": m.noop_source,
-        "action_free": m.action_free,
-        "splits": {k: len(store.episode_ids(k)) for k in m.splits},  # without skipped ones
-        "source": m.source,
-        "skipped_episodes": len(store.skipped),
-    }
-    eps = [store.episode(i) for i in store.indices]
-    if m.action_dim and eps:
-        acts = np.concatenate([np.asarray(e.actions) for e in eps], axis=0)
-        norm = ActionNormalizer.from_meta(m)
-        s["action_mean"] = [round(float(x), 4) for x in acts.mean(0)]
-        s["action_std"] = [round(float(x), 4) for x in acts.std(0)]
-        s["action_min"] = [round(float(x), 4) for x in acts.min(0)]
-        s["action_max"] = [round(float(x), 4) for x in acts.max(0)]
-        s["noop_share"] = round(float(norm.noop_mask(acts).mean()), 4)
-    if eps and all(e.rewards is not None for e in eps):
-        s["mean_reward"] = round(float(np.mean([np.mean(e.rewards) for e in eps])), 4)
-    if eps and all(e.success is not None for e in eps):
-        s["success_rate"] = round(float(np.mean([np.any(e.success) for e in eps])), 4)
-    if eps and all("policy" in e.extras for e in eps):
-        pol = np.concatenate([np.asarray(e.extras["policy"]) for e in eps])
-        names = m.info.get("policies", list(POLICIES))
-        s["policy_share"] = {n: round(float((pol == k).mean()), 4) for k, n in enumerate(names)}
-    if eps and all("contacts" in e.extras for e in eps):
-        s["contact_share"] = round(
-            float(np.mean(np.concatenate([np.asarray(e.extras["contacts"]) > 0 for e in eps]))), 4
-        )
-    return s

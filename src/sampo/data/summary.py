@@ -1,10 +1,18 @@
-"""A dataset summary as text."""
+"""A dataset summary: its figures (:func:`dataset_summary`, what ``collect``, ``import`` and
+``info`` report and ``summary.json`` holds) and their text (:func:`format_summary`)."""
 
 from __future__ import annotations
 
+from typing import Any
+
+import numpy as np
+
+from sampo.data.actions import ActionNormalizer
+from sampo.data.store import EpisodeStore
+
 
 def format_summary(s: dict) -> str:
-    """The lines ``sampo info`` prints for :func:`sampo.data.pusht.dataset_summary`."""
+    """The lines ``sampo info`` prints for :func:`dataset_summary`."""
     lines = [
         f"dataset        {s['path']}  ({s.get('source', '')})",
         f"episodes       {s['episodes']}  (train/val/test {s['splits']})",
@@ -35,3 +43,52 @@ def format_summary(s: dict) -> str:
     if "collect_seconds" in s:
         lines.append(f"collected in   {s['collect_seconds']:.1f} s")
     return "\n".join(lines)
+
+
+def dataset_summary(store: EpisodeStore) -> dict[str, Any]:
+    """Episodes, frames, action statistics, share of no-op steps, mean reward, success rate."""
+    m = store.meta
+    s: dict[str, Any] = {
+        "path": str(store.root),
+        "episodes": len(store),
+        "frames": sum(len(store.episode(i)) for i in store.indices),
+        "action_dim": m.action_dim,
+        "action_names": m.action_names,
+        "image_shape": list(m.image_shape),
+        "fps": m.fps,
+        "noop_action": m.noop_action,
+        "noop_source": m.noop_source,
+        "action_free": m.action_free,
+        "splits": {k: len(store.episode_ids(k)) for k in m.splits},  # without skipped ones
+        "source": m.source,
+        "skipped_episodes": len(store.skipped),
+    }
+    eps = [store.episode(i) for i in store.indices]
+    if m.action_dim and eps:
+        acts = np.concatenate([np.asarray(e.actions) for e in eps], axis=0)
+        norm = ActionNormalizer.from_meta(m)
+        s["action_mean"] = [round(float(x), 4) for x in acts.mean(0)]
+        s["action_std"] = [round(float(x), 4) for x in acts.std(0)]
+        s["action_min"] = [round(float(x), 4) for x in acts.min(0)]
+        s["action_max"] = [round(float(x), 4) for x in acts.max(0)]
+        s["noop_share"] = round(float(norm.noop_mask(acts).mean()), 4)
+    if eps and all(e.rewards is not None for e in eps):
+        s["mean_reward"] = round(float(np.mean([np.mean(e.rewards) for e in eps])), 4)
+    if eps and all(e.success is not None for e in eps):
+        s["success_rate"] = round(float(np.mean([np.any(e.success) for e in eps])), 4)
+    if eps and all("policy" in e.extras for e in eps):
+        pol = np.concatenate([np.asarray(e.extras["policy"]) for e in eps])
+        names = m.info.get("policies") or _pusht_policies()
+        s["policy_share"] = {n: round(float((pol == k).mean()), 4) for k, n in enumerate(names)}
+    if eps and all("contacts" in e.extras for e in eps):
+        s["contact_share"] = round(
+            float(np.mean(np.concatenate([np.asarray(e.extras["contacts"]) > 0 for e in eps]))), 4
+        )
+    return s
+
+
+def _pusht_policies() -> list[str]:
+    """The behaviour policies of a PushT store written before ``info.policies`` was recorded."""
+    from sampo.data.pusht_policies import POLICIES
+
+    return list(POLICIES)

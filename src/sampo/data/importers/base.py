@@ -34,7 +34,6 @@ from sampo.data.importers.finalize import finalize_import
 from sampo.data.importers.media import resize_frame
 from sampo.data.importers.write import write_source_episode
 from sampo.data.meta import DatasetMeta, EpisodeRecord
-from sampo.data.pusht import dataset_summary
 from sampo.data.store import (
     EpisodeStore,
     clean_partial_episodes,
@@ -43,6 +42,7 @@ from sampo.data.store import (
     read_meta,
     write_meta,
 )
+from sampo.data.summary import dataset_summary
 
 
 @dataclass
@@ -136,6 +136,11 @@ class Importer:
         self.opts = opts
         if not self.src.exists():
             raise FileNotFoundError(f"{self.src}: source not found")
+        if (self.src / "meta.json").is_file() and (self.src / "episodes").is_dir():
+            raise ValueError(
+                f"{self.src}: already a sampo episode store (meta.json, episodes/); give it to "
+                "the other commands as --data, no import needed"
+            )
 
     def info(self) -> SourceInfo:
         raise NotImplementedError
