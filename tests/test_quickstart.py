@@ -69,7 +69,8 @@ def test_quickstart_runs_every_stage_and_a_rerun_resumes(tmp_path, capsys):
     preset, protocol = tmp_path / "tiny.yaml", tmp_path / "tiny-protocol.yaml"
     # the preset's world model would train 9 steps and the data have 12 episodes: the overrides
     # on the command line (the same key=value style as every command's) set 3 and 10
-    longer = dict(TINY_PRESET, train={**TINY_PRESET["train"], "steps": 9},
+    # (the preset asks for the world model's progress bar, which --quiet turns off)
+    longer = dict(TINY_PRESET, train={**TINY_PRESET["train"], "steps": 9, "progress": True},
                   collect={**TINY_PRESET["collect"], "episodes": 12})  # fmt: skip
     preset.write_text(yaml.safe_dump(longer))
     protocol.write_text(yaml.safe_dump(TINY_PROTOCOL))
@@ -80,6 +81,7 @@ def test_quickstart_runs_every_stage_and_a_rerun_resumes(tmp_path, capsys):
     assert main(args) == 0
     summary = json.loads((out / "quickstart.json").read_text())
     assert summary["overrides"] == overrides and summary["preset"] == str(preset.resolve())
+    assert "train:" not in capsys.readouterr().err  # --quiet
     assert summary["data"]["episodes"] == 10
     assert summary["tokenizer"]["steps"] == 6 and "psnr" in summary["tokenizer"]
     assert summary["latents"]["frames"] == 10 * 21

@@ -57,6 +57,8 @@ def quickstart(
     # Read every section first: a typo in the preset or an override fails here, before any work.
     cfgs = quickstart_configs(preset, overrides, episodes, seed)
     world_cfg = cfgs.world
+    if not progress:  # --quiet: no bar from the world model's training either
+        world_cfg.train.progress = False
     get_protocol(protocol)
     results: dict[str, Any] = {
         "preset": preset_record(preset), "overrides": list(overrides or []),
