@@ -17,12 +17,12 @@ action when a_∅ is absent), which the importer drops again, so export then imp
 exactly the same actions, and the frames up to the video codec. Videos are AV1 (libsvtav1,
 crf 30, GOP 2: LeRobot's defaults) unless ``vcodec``/``crf`` say otherwise; a file is closed
 when it passes its size limit (LeRobot's 100 MB data, 200 MB video defaults). The export is
-written into a temporary folder beside ``DST`` and renamed into place at the end.
+written into a temporary folder beside ``DST`` and renamed into place at the end. This module
+writes the frames (data and video files); :mod:`sampo.data.export_lerobot_meta` the ``meta/``.
 """
 
 from __future__ import annotations
 
-import json
 import os
 import shutil
 import tempfile
@@ -33,15 +33,15 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from sampo.core.io import atomic_write_json
 from sampo.core.video_writer import VideoWriter, encoder_available
+from sampo.data.export_lerobot_meta import (
+    DATA_PATH,
+    VIDEO_KEY,
+    VIDEO_PATH,
+    ImageStats,
+    write_export_meta,
+)
 from sampo.data.store import EpisodeStore
-
-VIDEO_KEY = "observation.image"
-DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
-VIDEO_PATH = "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4"
-EPISODES_PATH = "meta/episodes/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
-CODEC_NAMES = {"libsvtav1": "av1", "libaom-av1": "av1", "libx264": "h264", "mpeg4": "mpeg4"}
 
 
 @dataclass
@@ -75,59 +75,6 @@ def _fps(store: EpisodeStore) -> int:
     return int(round(fps))
 
 
-def _stats(x: np.ndarray) -> dict[str, Any]:
-    return {
-        "mean": x.mean(0).tolist(),
-        "std": x.std(0).tolist(),
-        "min": x.min(0).tolist(),
-        "max": x.max(0).tolist(),
-        "count": [int(len(x))],
-    }
-
-
-def _tasks_table(tasks: list[str]):
-    """meta/tasks.parquet as pandas writes it: column task_index, index "task"."""
-    import pyarrow as pa
-
-    table = pa.table(
-        {
-            "task_index": pa.array(range(len(tasks)), pa.int64()),
-            "task": pa.array(tasks, pa.string()),
-        }
-    )
-    pandas_meta = {
-        "index_columns": ["task"],
-        "column_indexes": [
-            {
-                "name": None,
-                "field_name": None,
-                "pandas_type": "unicode",
-                "numpy_type": "object",
-                "metadata": {"encoding": "UTF-8"},
-            }
-        ],
-        "columns": [
-            {
-                "name": "task_index",
-                "field_name": "task_index",
-                "pandas_type": "int64",
-                "numpy_type": "int64",
-                "metadata": None,
-            },
-            {
-                "name": "task",
-                "field_name": "task",
-                "pandas_type": "unicode",
-                "numpy_type": "object",
-                "metadata": None,
-            },
-        ],
-        "creator": {"library": "pyarrow", "version": pa.__version__},
-        "pandas_version": "2.2.0",
-    }
-    return table.replace_schema_metadata({b"pandas": json.dumps(pandas_meta).encode()})
-
-
 def export_lerobot(
     src: str | Path, dst: str | Path, opts: ExportOptions | None = None, progress: bool = True
 ) -> dict[str, Any]:
@@ -159,8 +106,7 @@ def export_lerobot(
         data_rows: list[pa.Table] = []
         data_bytes, d_file, v_file = 0, 0, 0
         video: VideoWriter | None = None
-        acts_all, state_all, img_sum = [], [], np.zeros((3, 3))  # sum, sum of squares, count
-        img_min, img_max = np.full(3, 255.0), np.zeros(3)
+        acts_all, state_all, image = [], [], ImageStats()
         index = 0
         noop = None if m.noop_action is None else np.asarray(m.noop_action, np.float32)
 
@@ -203,12 +149,7 @@ def export_lerobot(
             cols["task_index"] = pa.array(np.full(T, tasks.index(task)), pa.int64())
             table = pa.table(cols)
             frames = np.asarray(ep.frames)
-            f = frames.reshape(-1, 3).astype(np.float64) / 255.0
-            img_sum += np.stack([f.sum(0), (f**2).sum(0), np.full(3, len(f))])
-            img_min, img_max = (
-                np.minimum(img_min, f.min(0) * 255),
-                np.maximum(img_max, f.max(0) * 255),
-            )
+            image.add(frames)
             if video is None:
                 video = VideoWriter(
                     tmp
@@ -252,87 +193,9 @@ def export_lerobot(
         flush_data()
         if video is not None:
             video.close()
-        ep_path = tmp / EPISODES_PATH.format(chunk_index=0, file_index=0)
-        ep_path.parent.mkdir(parents=True, exist_ok=True)
-        pq.write_table(pa.Table.from_pylist(ep_rows), ep_path)
-        pq.write_table(_tasks_table(tasks), tmp / "meta" / "tasks.parquet")
-        mean = img_sum[0] / img_sum[2]
-        stats = {
-            VIDEO_KEY: {
-                "mean": [[[float(x)]] for x in mean],
-                "std": [
-                    [[float(x)]] for x in np.sqrt(np.maximum(img_sum[1] / img_sum[2] - mean**2, 0))
-                ],
-                "min": [[[float(x) / 255]] for x in img_min],
-                "max": [[[float(x) / 255]] for x in img_max],
-                "count": [int(img_sum[2][0])],
-            }
-        }
-        features: dict[str, Any] = {
-            VIDEO_KEY: {
-                "dtype": "video",
-                "shape": [H, W, 3],
-                "names": ["height", "width", "channels"],
-                "info": {
-                    "video.height": H,
-                    "video.width": W,
-                    "video.codec": CODEC_NAMES.get(opts.vcodec, opts.vcodec),
-                    "video.pix_fmt": "yuv420p",
-                    "video.is_depth_map": False,
-                    "video.fps": fps,
-                    "video.channels": 3,
-                    "has_audio": False,
-                },
-            },
-        }
-        if has_state:
-            features["observation.state"] = {
-                "dtype": "float32",
-                "shape": [int(state_all[0].shape[1])],
-                "names": None,
-                "fps": fps,
-            }
-            stats["observation.state"] = _stats(np.concatenate(state_all))
-        if m.action_dim:
-            features["action"] = {
-                "dtype": "float32",
-                "shape": [m.action_dim],
-                "names": list(m.action_names) or None,
-                "fps": fps,
-            }
-            stats["action"] = _stats(np.concatenate(acts_all))
-        if has_reward:
-            features["next.reward"] = {"dtype": "float32", "shape": [1], "names": None, "fps": fps}
-        for key, dtype in (
-            ("timestamp", "float32"),
-            ("frame_index", "int64"),
-            ("episode_index", "int64"),
-            ("index", "int64"),
-            ("task_index", "int64"),
-        ):
-            features[key] = {"dtype": dtype, "shape": [1], "names": None, "fps": fps}
-        info = {
-            "codebase_version": "v3.0",
-            "robot_type": opts.robot_type,
-            "total_episodes": len(ids),
-            "total_frames": index,
-            "total_tasks": len(tasks),
-            "chunks_size": opts.chunks_size,
-            "data_files_size_in_mb": opts.data_file_mb,
-            "video_files_size_in_mb": opts.video_file_mb,
-            "fps": fps,
-            "splits": {"train": f"0:{len(ids)}"},
-            "data_path": DATA_PATH,
-            "video_path": VIDEO_PATH,
-            "features": features,
-        }
-        # a_∅ (null when absent), its provenance and the action bounds the model normalises
-        # with (the declared ones, not the observed range), read back by `sampo import`
-        noop = None if m.noop_action is None else list(m.noop_action)
-        bounds = {"action_low": list(m.action_low), "action_high": list(m.action_high)}
-        info["sampo"] = {"noop_action": noop, "noop_source": m.noop_source, **bounds}
-        atomic_write_json(tmp / "meta" / "info.json", info)
-        atomic_write_json(tmp / "meta" / "stats.json", stats)
+        write_export_meta(
+            tmp, m, opts, fps, ep_rows, tasks, index, image, state_all, acts_all, has_reward
+        )
         if empty_dir:
             dst.rmdir()
         os.rename(tmp, dst)

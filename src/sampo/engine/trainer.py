@@ -9,14 +9,14 @@ the EMA. The loop logs on the main process, checkpoints every ``ckpt_every`` ste
 (``snapshot``), evaluates and samples (``callbacks``); SIGINT / SIGTERM or ``max_minutes`` stop it
 after a step with a checkpoint (``signals``) and ``resume="auto"`` continues exactly (fp32).
 ``time_budget_minutes`` fits the schedule into a wall-clock budget (``budget``), with the CPU
-thread count measured (``threads``). The run directory is described in ``rundir``.
+thread count measured (``threads``). The set-up before the first step is ``prepare``, the
+thread count and budget projection after each step ``pace``; the run directory is described in
+``rundir``.
 """
 
 from __future__ import annotations
 
-import copy
 import sys
-import warnings
 from collections.abc import Callable
 from dataclasses import asdict
 from pathlib import Path
@@ -30,16 +30,16 @@ from tqdm.auto import tqdm
 from sampo.core.config import to_dict
 from sampo.core.io import atomic_write_json
 from sampo.core.precision import resolve_precision
-from sampo.engine import callbacks, fsdp, rundir, snapshot, summary
+from sampo.engine import callbacks, fsdp, pace, rundir, snapshot, summary
 from sampo.engine import checkpoint as ckpt
 from sampo.engine.budget import ShortfallCheck, TimeBudget
 from sampo.engine.config import TrainConfig
 from sampo.engine.data import BatchStream
 from sampo.engine.ema import EMA
-from sampo.engine.logger import RunLogger
 from sampo.engine.objective import Objective
-from sampo.engine.optim import build_adamw, build_scheduler
-from sampo.engine.parallel import broadcast_object, build_accelerator, uses_fsdp
+from sampo.engine.optim import build_adamw
+from sampo.engine.parallel import build_accelerator, uses_fsdp
+from sampo.engine.prepare import prepare
 from sampo.engine.signals import StopSignals
 from sampo.engine.state import (
     EvalFn,
@@ -51,7 +51,7 @@ from sampo.engine.state import (
     TrainResult,
 )
 from sampo.engine.step import train_step
-from sampo.engine.threads import ThreadTuner, auto_candidates
+from sampo.engine.threads import ThreadTuner
 
 
 class Trainer:
@@ -150,78 +150,15 @@ class Trainer:
     def sample(self, step: int) -> None:
         callbacks.sample(self, step)
 
-    # ------------------------------------------------------------------ set-up
-
-    def _setup(self) -> tuple[BatchStream, Path | None]:
-        cfg = self.cfg
-        resume_path = rundir.find_resume(self.run_dir, cfg.resume) if self.is_main else None
-        found = broadcast_object(str(resume_path) if resume_path else None)
-        resume_path = Path(found) if found else None
-        self.objective.to(self.device)
-        if resume_path is not None:
-            ckpt.load_weights(self.model, resume_path)
-        else:
-            ckpt.seed_everything(cfg.seed + self.rank)
-        if self.sharded:  # DDP copies rank 0's weights itself, in prepare
-            fsdp.broadcast_module(self.objective)
-            self._plain = copy.deepcopy(self.model) if self.is_main else None
-            self.ema = EMA(self.model, cfg.ema_decay) if cfg.ema else None
-        optimizer = self.optimizer_fn(self.model, cfg)
-        self.scheduler = build_scheduler(optimizer, cfg, self.budget.position)
-        self.wrapped, self.optimizer = self.accelerator.prepare(self.objective, optimizer)
-        if cfg.ema and not self.sharded:
-            self.ema = EMA(self.model, cfg.ema_decay)
-        stream = BatchStream(
-            self.dataset,
-            cfg.batch_size,
-            cfg.seed,
-            self.rank,
-            self.world_size,
-            cfg.num_workers,
-            self.collate_fn,
-            pin_memory=self.device.type == "cuda",
-        )
-        if resume_path is not None:
-            snapshot.restore(self, resume_path, stream)
-            if cfg.progress:
-                self._say(f"{self.run_dir}: resuming from {resume_path.name} (step {self.step})")
-        if self.is_main:
-            rundir.write_config(self.run_dir, self._config(), resumed=resume_path is not None)
-        resume_step = self.step if resume_path is not None else None
-        self.logger = RunLogger(self.run_dir, resume_step, cfg.tensorboard, enabled=self.is_main)
-        candidates = auto_candidates(
-            cfg.num_threads, self.device, self.world_size, self.budget.active
-        )
-        self.tuner = ThreadTuner(candidates) if candidates else None
-        return stream, resume_path
+    # ------------------------------------------------------------------ set-up and pace
 
     def _config(self) -> dict[str, Any]:
         """What ``config.yaml`` records: the engine's settings and the caller's."""
         return {"train": to_dict(self.cfg), **self.extra_config}
 
-    # ------------------------------------------------------------------ pace
-
     def _say(self, message: str) -> None:
         if self.is_main:
             tqdm.write(message, file=sys.stderr)
-
-    def _after_step(self, record: dict[str, float]) -> None:
-        """The thread count of the next step, and (once) the projection of the time budget."""
-        if self.tuner is not None:
-            if self.tuner.record(record["step_time"], self.budget.now()):
-                self._say(self.tuner.describe())
-                timings = {f"step_s_{c}": m for c, m in self.tuner.medians.items()}
-                self.logger.log(self.step, {"threads": self.tuner.choice, **timings}, "threads")
-                self.shortfall.restart(self.step)
-            if self.tuner.threads() != torch.get_num_threads():
-                torch.set_num_threads(self.tuner.threads())
-            if self.tuner.rounds == 0:
-                return  # the pace is measured at the chosen count
-        found = self.shortfall.observe(self.step)
-        if found is not None:
-            if self.is_main:  # the CLI prints it as "sampo CMD: warning: ..."
-                warnings.warn(found[0], stacklevel=2)
-            self.logger.log(self.step, found[1], kind="budget")
 
     # ------------------------------------------------------------------ the run
 
@@ -249,7 +186,7 @@ class Trainer:
 
     def _fit(self) -> TrainResult:
         cfg = self.cfg
-        stream, resume_path = self._setup()
+        stream, resume_path = prepare(self)
         signals = StopSignals(self)
         started = self.budget.start()
         bar = tqdm(
@@ -277,7 +214,7 @@ class Trainer:
                         if self.budget.active:  # the bar's ETA counts cfg.steps, not the budget
                             post["budget_left"] = f"{self.budget.left() / 60:.1f}min"
                         bar.set_postfix(post)
-                    self._after_step(record)
+                    pace.after_step(self, record)
                     if self.on_step is not None:
                         self.on_step(self, self.step, record)
                     if cfg.ckpt_every and self.step % cfg.ckpt_every == 0:
