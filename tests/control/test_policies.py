@@ -82,7 +82,8 @@ def test_gym_policy_keeps_its_recurrent_state(env):
 
 def test_callable_and_chunk_shapes():
     pol = CallablePolicy(lambda o: [1.0, 2.0], action_dim=2)
-    assert pol.act(None).shape == (1, 2)
+    assert pol.act(None).shape == (2,)  # one action: the closed loop holds it for the chunk
+    assert CallablePolicy(lambda o: [[1.0, 2.0]], action_dim=2).act(None).shape == (1, 2)
     assert as_chunk(np.zeros((4, 2))).shape == (4, 2)
     with pytest.raises(ValueError, match="chunk"):
         as_chunk(np.zeros((1, 2, 3)))

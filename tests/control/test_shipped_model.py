@@ -50,3 +50,29 @@ def test_shipped_model_follows_actions_on_fresh_pusht_windows(shipped, tmp_path)
         m = checks.eval_fn(shipped.model, 0)
     print(f"CF Acc on fresh PushT windows: {m['val_cf_acc']:.1f} %")
     assert m["val_cf_acc"] > 80.0
+
+
+def test_every_way_into_the_shipped_model_maps_agent_pos_back_alike(shipped, tmp_path):
+    """Careless API report A2, A7, A14: the shipped env, its vector env, the env of a store the
+    user collected, and ``from_pretrained("pretrained:pusht")`` all map the proprioception head
+    back with the shipped state statistics (not the identity, not the user store's)."""
+    import numpy as np
+
+    from sampo.control.world_env import WorldModelEnv
+    from sampo.data.pusht import CollectConfig, collect_pusht
+    from sampo.data.store import EpisodeStore
+
+    cfg = CollectConfig(episodes=3, steps=6, seed=HELD_OUT_SEED, workers=0, val_fraction=0.0,
+                        test_fraction=0.34)  # fmt: skip
+    collect_pusht(tmp_path / "data", cfg, progress=False)
+    store = EpisodeStore.open(tmp_path / "data")
+    assert sampo.pretrained("pretrained:pusht").name == "pusht"
+    envs = [
+        shipped.env(obs_type="pixels_agent_pos"),
+        shipped.env(data=store, obs_type="pixels_agent_pos"),
+        WorldModelEnv.from_pretrained("pretrained:pusht", store, obs_type="pixels_agent_pos"),
+        shipped.vector_env(2, obs_type="pixels_agent_pos"),
+    ]
+    for env in envs:
+        np.testing.assert_array_equal(env.world.state_mean, shipped.state_mean)
+        np.testing.assert_array_equal(env.world.state_std, shipped.state_std)

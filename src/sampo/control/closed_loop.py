@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from sampo.control.policies import Policy, as_chunk
+from sampo.control.policies import CallablePolicy, Policy, as_chunk
 
 SCORES = ("return", "success", "final_reward", "max_success_prob")
 
@@ -72,8 +72,18 @@ def run_closed_loop(env, policy: Policy, chunk: int, chunks: int, *, seed: int |
                     options: dict | None = None, record: str = "chunks") -> Trajectory:  # fmt: skip
     """Run ``policy`` for ``chunks`` chunks of ``chunk`` actions from ``env.reset(seed, options)``
     (stopping early when the episode ends). A policy returning a longer chunk has its first
-    ``chunk`` actions executed. ``record``: ``"chunks"`` keeps the policy's inputs, ``"all"``
-    also every frame (a video of the episode), ``"none"`` neither."""
+    ``chunk`` actions executed; one action ``(A,)`` is held for the chunk. A plain function is
+    taken as :class:`CallablePolicy`. The policy's chunk goes through ``env.step`` (every
+    wrapper's), or through the environment's ``step_chunk`` in one call where ``env`` is a bare
+    world-model environment. ``record``: ``"chunks"`` keeps the policy's inputs, ``"all"`` also
+    every frame (a video of the episode), ``"none"`` neither."""
+    if not callable(getattr(policy, "act", None)):
+        if not callable(policy):
+            raise TypeError(
+                "policy: needs act(observation) and reset() (sampo.control.policies), or is a "
+                f"function obs -> action; got {type(policy).__name__}"
+            )
+        policy = CallablePolicy(policy)
     if chunk < 1 or chunks < 1:
         raise ValueError(f"chunk and chunks must be >= 1, got {chunk} and {chunks}")
     if record not in ("chunks", "all", "none"):
@@ -82,7 +92,8 @@ def run_closed_loop(env, policy: Policy, chunk: int, chunks: int, *, seed: int |
     obs, _ = env.reset(seed=seed, options=options)
     policy.reset()
     observe = getattr(policy, "observe", None)
-    fast = getattr(env.unwrapped, "step_chunk", None)
+    # a wrapper's step would be skipped by the bare environment's step_chunk
+    fast = getattr(env, "step_chunk", None) if env is env.unwrapped else None
     use_fast = callable(fast) and not callable(observe) and record != "all"
     acts, rewards, success, infos, seen, frames = [], [], [], [], [], []
     if record == "all":
@@ -93,7 +104,10 @@ def run_closed_loop(env, policy: Policy, chunk: int, chunks: int, *, seed: int |
         n += 1
         if record != "none":
             seen.append(obs)
-        plan = as_chunk(policy.act(obs), dim, "policy.act")
+        raw = policy.act(obs)
+        plan = as_chunk(raw, dim, "policy.act")
+        if np.ndim(raw) == 1:  # one action: held for the chunk
+            plan = np.repeat(plan, chunk, axis=0)
         if plan.shape[0] < chunk:
             raise ValueError(
                 f"policy.act: returned {plan.shape[0]} actions, the chunk needs {chunk}"

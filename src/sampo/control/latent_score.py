@@ -21,7 +21,7 @@ import torch
 
 from sampo.data.actions import ActionNormalizer
 from sampo.tokenizer.autoencoder import to_uint8
-from sampo.world.rollout import encode_context
+from sampo.world.rollout import checked_steps, encode_context
 
 OBJECTIVES = ("reward", "goal", "frames")
 
@@ -46,6 +46,7 @@ class WorldModelScorer:
             )
         if objective == "frames" and not callable(frame_score):
             raise ValueError("objective=frames needs frame_score(frames, rewards) -> (N,)")
+        steps = checked_steps(steps, model.cfg)  # before any call
         self.model, self.tokenizer, self.normalizer = model.eval(), tokenizer, normalizer
         self.frame_score = frame_score
         self.objective, self.gamma, self.steps, self.seed = objective, float(gamma), steps, seed

@@ -71,7 +71,9 @@ class PlannerConfig:
         )
         for key in ("samples", "horizon", "iterations", "elites", "replan_every"):
             need(getattr(self, key) >= 1, key, "must be >= 1")
-        need(self.elites <= self.samples, "elites", f"must be <= samples={self.samples}")
+        if self.planner == "cem":  # elites and min_std are CEM's alone
+            need(self.elites <= self.samples, "elites", f"must be <= samples={self.samples}")
+            need(self.min_std <= self.init_std, "min_std", f"must be <= init_std={self.init_std}")
         need(
             self.replan_every <= self.horizon, "replan_every", f"must be <= horizon={self.horizon}"
         )
@@ -107,15 +109,20 @@ def _scores(score_fn: ScoreFn, raw: np.ndarray) -> np.ndarray:
 
 
 def optimize(score_fn: ScoreFn, low, high, cfg: PlannerConfig | None = None,
-             rng: np.random.Generator | None = None, init=None) -> PlanResult:  # fmt: skip
+             rng: np.random.Generator | int | None = None, init=None) -> PlanResult:  # fmt: skip
     """Maximise ``score_fn`` over action sequences ``(H, A)`` within ``[low, high]`` by CEM or
     MPPI (``cfg.planner``). ``init`` (H, A) raw: the starting mean (default: mid-range)."""
     cfg = cfg or PlannerConfig()
     cfg.validate()
-    rng = rng if rng is not None else np.random.default_rng(0)
+    rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng or 0)
     lo, hi = np.asarray(low, np.float64), np.asarray(high, np.float64)
     if lo.shape != hi.shape or lo.ndim != 1 or np.any(lo >= hi):
         raise ValueError(f"bounds: need low < high of shape (A,), got {lo} / {hi}")
+    if not (np.isfinite(lo).all() and np.isfinite(hi).all()):
+        raise ValueError(
+            f"bounds: must be finite, got {lo} / {hi} (the planner samples within them; give "
+            "the range the actions really take)"
+        )
     h, a = cfg.horizon, lo.shape[0]
     to_raw = lambda x: (lo + (np.clip(x, -1, 1) + 1) * 0.5 * (hi - lo)).astype(np.float32)  # noqa: E731
     mean = np.zeros((h, a))
@@ -137,6 +144,8 @@ def optimize(score_fn: ScoreFn, low, high, cfg: PlannerConfig | None = None,
         if cfg.keep_mean:
             x[0] = mean
         s = _scores(score_fn, to_raw(x))
+        if not np.isfinite(s).any():
+            raise ValueError("score_fn: every candidate scored NaN or -inf")
         order = np.argsort(-s, kind="stable")
         history.append(float(s[order[0]]))
         if s[order[0]] > best_score:
@@ -148,8 +157,6 @@ def optimize(score_fn: ScoreFn, low, high, cfg: PlannerConfig | None = None,
             std = np.maximum(m * std + (1 - m) * elite.std(0), cfg.min_std)
         else:
             finite = np.isfinite(s)
-            if not finite.any():
-                raise ValueError("score_fn: every candidate scored NaN or -inf")
             w = np.where(finite, np.exp((s - s[finite].max()) / cfg.temperature), 0.0)
             mean = np.tensordot(w / w.sum(), x, axes=1)
     return PlanResult(to_raw(mean), best_score, to_raw(best), history, cfg.iterations * cfg.samples)

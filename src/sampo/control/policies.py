@@ -1,14 +1,16 @@
 """Policies for closed-loop execution (paper eq. 25) and adapters for the ones users already have.
 
 A :class:`Policy` maps the latest observation to an action *chunk* ``(L, A)`` in the
-environment's raw action units: ``act(observation) -> (L, A)``, with ``reset()`` at the start of
+environment's raw action units: ``act(observation) -> (L, A)`` (or one action ``(A,)``, which
+the closed loop holds for the whole chunk), with ``reset()`` at the start of
 an episode and an optional ``observe(action, observation)`` hook that the closed loop calls after
 every executed step (for policies that keep their own history, such as the MPC controller).
 The same policy object runs in the real simulator and inside the world model.
 
 Adapters:
 
-- :class:`CallablePolicy`: a plain function ``obs -> action (A,)`` or ``-> chunk (L, A)``;
+- :class:`CallablePolicy`: a plain function ``obs -> action (A,)`` or ``-> chunk (L, A)`` (a
+  plain function given as the policy is wrapped in one);
 - :class:`GymPolicy`: a Gymnasium-style policy with ``predict(obs, state=None,
   episode_start=None, deterministic=True) -> (action, state)`` (the Stable-Baselines3
   convention), keeping its recurrent state across calls;
@@ -68,7 +70,11 @@ class CallablePolicy:
             self.reset_fn()
 
     def act(self, observation) -> np.ndarray:
-        return as_chunk(self.fn(observation), self.action_dim, "policy function")
+        """The function's chunk ``(L, A)``, or its one action ``(A,)`` as it is (held for the
+        chunk by the closed loop)."""
+        out = self.fn(observation)
+        chunk = as_chunk(out, self.action_dim, "policy function")
+        return chunk[0] if np.ndim(out) == 1 else chunk
 
 
 class GymPolicy:
@@ -89,10 +95,17 @@ class GymPolicy:
         self._state, self._start = None, True
 
     def act(self, observation) -> np.ndarray:
-        action, self._state = self.policy.predict(
+        out = self.policy.predict(
             observation, state=self._state, episode_start=np.array([self._start]),
             deterministic=self.deterministic,
         )  # fmt: skip
+        if not isinstance(out, tuple) or len(out) != 2:
+            got = f"shape {np.shape(out)}" if hasattr(out, "shape") else type(out).__name__
+            raise TypeError(
+                "policy.predict: must return (action, state), the Stable-Baselines3 convention "
+                f"(state None for a stateless policy); got {got}"
+            )
+        action, self._state = out
         self._start = False
         a = as_chunk(action, where="policy.predict")
         return np.repeat(a, self.chunk, axis=0) if a.shape[0] == 1 else a
@@ -148,8 +161,16 @@ class LeRobotPolicy:
         with torch.no_grad():
             for _ in range(self.chunk):
                 a = self.policy.select_action(batch)
-                a = np.asarray(a.detach().cpu().numpy() if hasattr(a, "detach") else a, np.float32)
-                a = a.reshape(-1)
+                if hasattr(a, "detach"):  # float() first: numpy has no bfloat16
+                    a = a.detach().float().cpu().numpy()
+                a = np.asarray(a, np.float32)
+                if a.ndim == 2 and a.shape[0] == 1:
+                    a = a[0]
+                if a.ndim != 1:
+                    raise ValueError(
+                        "policy.select_action: expected one action (1, A) or (A,), got shape "
+                        f"{a.shape}"
+                    )
                 out.append(
                     a
                     if self.transform is None

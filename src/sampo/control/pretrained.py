@@ -114,15 +114,32 @@ class Pretrained:
         yield self.model
         yield self.tokenizer
 
-    def env(self, **kwargs):
-        """A :class:`WorldModelEnv` of this model; every reset passes its context frames
-        (``options={"frames": ..., "actions": ...}``), as no episode store comes with it."""
+    def env(self, data=None, **kwargs):
+        """A :class:`WorldModelEnv` of this model. Without ``data`` (an episode store of the
+        same task, e.g. from ``sampo collect pusht``, for its context frames) every reset passes
+        its context frames (``options={"frames": ..., "actions": ...}``). The proprioception
+        head's state statistics are the shipped ones either way."""
         from sampo.control.world_env import WorldModelEnv
 
+        return WorldModelEnv(self.model, self.tokenizer, self._data(data), **self._stats(kwargs))
+
+    def vector_env(self, num_envs: int, data=None, **kwargs):
+        """The :class:`WorldModelVectorEnv` of ``num_envs`` environments of this model (``data``
+        as in :meth:`env`)."""
+        from sampo.control.vector_env import WorldModelVectorEnv
+
+        return WorldModelVectorEnv(
+            self.model, self.tokenizer, self._data(data), num_envs, **self._stats(kwargs)
+        )
+
+    def _data(self, data):
+        return self.meta if data is None else data
+
+    def _stats(self, kwargs: dict) -> dict:
         if len(self.state_mean):
             kwargs.setdefault("state_mean", self.state_mean)
             kwargs.setdefault("state_std", self.state_std)
-        return WorldModelEnv(self.model, self.tokenizer, self.meta, **kwargs)
+        return kwargs
 
 
 def verify(path: Path, model, tokenizer, card: dict) -> None:
@@ -156,5 +173,7 @@ def load_shipped(path: str | Path, device: str = "cpu", name: str | None = None)
 
 
 def pretrained(name: str = DEFAULT, device: str = "cpu") -> Pretrained:
-    """The shipped model ``name`` (see :func:`available`), loaded and checked against its card."""
+    """The shipped model ``name`` (see :func:`available`; ``pretrained:NAME``, the commands'
+    spelling, works too), loaded and checked against its card."""
+    name = name[len(PREFIX) :] if name.startswith(PREFIX) else name
     return load_shipped(shipped_dir(name), device, name)

@@ -32,6 +32,7 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space, concatenate, create_empty_array
 
+from sampo.control.pretrained import resolve_checkpoint
 from sampo.control.world_env import noise_batch, step_info, step_outcome
 from sampo.control.world_spec import WorldEnvConfig, WorldSpec, load_world
 
@@ -47,8 +48,12 @@ class WorldModelVectorEnv(VectorEnv):
                  autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP,
                  render_mode: str | None = None, state_mean=None, state_std=None,
                  **overrides) -> None:  # fmt: skip
-        if num_envs < 1:
-            raise ValueError(f"num_envs: must be >= 1, got {num_envs}")
+        if (
+            isinstance(num_envs, bool)
+            or not isinstance(num_envs, (int, np.integer))
+            or num_envs < 1
+        ):
+            raise ValueError(f"num_envs: must be a whole number >= 1, got {num_envs!r}")
         config = replace(config or WorldEnvConfig(), **overrides)
         self.world = WorldSpec(model, tokenizer, data, config, state_mean, state_std)
         if render_mode not in (None, "rgb_array"):
@@ -74,7 +79,7 @@ class WorldModelVectorEnv(VectorEnv):
 
     @classmethod
     def from_pretrained(cls, checkpoint, data, num_envs: int, device: str = "cpu", **kwargs):
-        model, tokenizer = load_world(checkpoint, device)
+        model, tokenizer = load_world(resolve_checkpoint(checkpoint), device)
         return cls(model, tokenizer, data, num_envs, **kwargs)
 
     # ------------------------------------------------------------------ reset
@@ -82,8 +87,8 @@ class WorldModelVectorEnv(VectorEnv):
         n = self.num_envs
         if seed is None:
             seeds = [None] * n
-        elif isinstance(seed, int):
-            seeds = [seed + i for i in range(n)]
+        elif isinstance(seed, (int, np.integer)):
+            seeds = [int(seed) + i for i in range(n)]
         else:
             seeds = list(seed)
             if len(seeds) != n:

@@ -15,6 +15,7 @@ import numpy as np
 import torch
 
 from sampo.data.actions import ActionNormalizer
+from sampo.world.rollout import checked_steps
 
 
 class VP2Predictor:
@@ -31,6 +32,7 @@ class VP2Predictor:
             raise ValueError("model: action-free world model: VP² plans over actions")
         if num_context < 1:
             raise ValueError(f"num_context: must be >= 1, got {num_context}")
+        steps = checked_steps(steps, model.cfg)  # before any call
         self.model, self.tokenizer, self.normalizer = model.eval(), tokenizer, normalizer
         self.num_context, self.steps, self.seed, self.max_batch = (
             num_context,
@@ -46,7 +48,8 @@ class VP2Predictor:
     def __call__(self, batch: dict) -> dict:
         if "video" not in batch or "actions" not in batch:
             raise ValueError(f"batch: needs 'video' and 'actions', has {sorted(batch)}")
-        video = np.asarray(batch["video"], dtype=np.float32)
+        given = np.asarray(batch["video"])
+        video = given.astype(np.float32)
         actions = np.asarray(batch["actions"], dtype=np.float32)
         if video.ndim != 5 or video.shape[-1] != 3:
             raise ValueError(f"batch['video']: expected (N, n_ctx, H, W, 3), got {video.shape}")
@@ -56,7 +59,12 @@ class VP2Predictor:
                 f"batch['video']: {t} frames, fewer than num_context={self.num_context}"
             )
         if not np.isfinite(video).all() or video.min() < 0 or video.max() > 1:
-            raise ValueError("batch['video']: values must be finite and in [0, 1]")
+            top = float(np.nanmax(video)) if np.isfinite(video).any() else float("nan")
+            raise ValueError(
+                f"batch['video']: values must be finite and in [0, 1] (VP²'s float video), got "
+                f"{given.dtype} with maximum {top:g}"
+                + ("; divide uint8 frames by 255" if top > 1 else "")
+            )
         if actions.ndim != 3 or actions.shape[0] != n or actions.shape[1] < t:
             raise ValueError(
                 f"batch['actions']: expected (N={n}, n_ctx - 1 + horizon >= {t}, A), "

@@ -30,6 +30,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from sampo.control.pretrained import resolve_checkpoint
 from sampo.control.stepper import StepOutput
 from sampo.control.world_spec import WorldEnvConfig, WorldSpec, load_world
 
@@ -98,8 +99,9 @@ class WorldModelEnv(gym.Env):
 
     @classmethod
     def from_pretrained(cls, checkpoint, data, device: str = "cpu", **kwargs) -> WorldModelEnv:
-        """The environment of a saved world model (its directory or a ``sampo train`` run)."""
-        model, tokenizer = load_world(checkpoint, device)
+        """The environment of a saved world model (its directory, a ``sampo train`` run, or
+        ``pretrained:NAME``)."""
+        model, tokenizer = load_world(resolve_checkpoint(checkpoint), device)
         return cls(model, tokenizer, data, **kwargs)
 
     @property
@@ -129,8 +131,12 @@ class WorldModelEnv(gym.Env):
         and ``infos`` one dict per step; ``obs`` is the last step's observation (with
         ``decode="all"`` also ``infos[k]["frame"]``)."""
         actions = np.asarray(actions, dtype=np.float32)
-        if actions.ndim != 2:
-            raise ValueError(f"actions: expected a chunk (L, A), got shape {actions.shape}")
+        if actions.ndim != 2 or actions.shape[0] < 1:
+            raise ValueError(f"actions: expected a chunk (L, A), L >= 1, got shape {actions.shape}")
+        if decode not in ("last", "all"):
+            raise ValueError(f"decode: must be last|all, got {decode!r}")
+        for k, a in enumerate(actions):  # the whole chunk before its first step
+            self.world.check_action(a, f"actions[{k}]")
         rewards, infos = [], []
         obs, term, trunc = None, False, False
         for k in range(actions.shape[0]):

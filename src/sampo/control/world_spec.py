@@ -14,6 +14,7 @@ convention of Gymnasium's ``ClipAction`` wrapper and of its continuous-control e
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -22,12 +23,14 @@ import numpy as np
 import torch
 from gymnasium import spaces
 
+from sampo.control.reset_context import Context, check_reset_options, given_context
 from sampo.control.stepper import make_stepper
 from sampo.core.config import ConfigError
 from sampo.data.actions import ActionNormalizer
 from sampo.data.meta import DatasetMeta
 from sampo.data.state import StateNormalizer
 from sampo.data.store import EpisodeStore
+from sampo.world.config import DTYPES, SOLVERS
 
 OBS_TYPES = ("pixels", "pixels_agent_pos")
 
@@ -57,17 +60,13 @@ class WorldEnvConfig:
             raise ConfigError(
                 f"env.obs_type: must be one of {'|'.join(OBS_TYPES)}, got {self.obs_type!r}"
             )
-
-
-@dataclass
-class Context:
-    """The real frames a reset starts from."""
-
-    frames: np.ndarray  # (Tc, H, W, 3) uint8
-    actions: np.ndarray | None  # (Tc-1, A) raw actions between them
-    state: np.ndarray | None  # (P,) stored proprioceptive state of the last frame, if known
-    episode: int = -1  # store episode index (-1: frames given by the caller)
-    start: int = 0  # its first frame
+        for key, allowed in (("solver", SOLVERS), ("dtype", DTYPES)):
+            value = getattr(self, key)
+            if value is not None and value not in allowed:
+                raise ConfigError(
+                    f"env.{key}: must be one of {'|'.join(allowed)} (or None: the model's), "
+                    f"got {value!r}"
+                )
 
 
 def load_world(checkpoint: str | Path, device: str = "cpu", inference: Sequence[str] = ()):
@@ -75,6 +74,7 @@ def load_world(checkpoint: str | Path, device: str = "cpu", inference: Sequence[
     ``sampo train`` run directory holding ``model/``. ``inference``: ``model.KEY=VALUE``
     inference options set on the loaded model, as ``sampo eval`` takes them (e.g.
     ``model.action_guidance=2``). Errors name the file and field."""
+    from sampo.control.pretrained import read_dataset_info
     from sampo.world.persist import (
         apply_inference_overrides,
         load_pretrained,
@@ -85,6 +85,9 @@ def load_world(checkpoint: str | Path, device: str = "cpu", inference: Sequence[
     path = model_dir(checkpoint)
     model = load_pretrained(path, device)
     apply_inference_overrides(model, list(inference))
+    info = read_dataset_info(path)  # a shipped model's folder: its head's state statistics
+    if info is not None and len(info[1]):
+        model.proprio_stats = (info[1], info[2])
     return model, load_tokenizer(path, device)
 
 
@@ -94,9 +97,12 @@ class WorldSpec:
     ``data``: the episode store (or its path) the model was trained on, or just its
     :class:`DatasetMeta` (then every reset must pass ``frames`` in its options).
     ``state_mean`` / ``state_std`` (P,): how the proprioception head's output maps back to the
-    stored state, ``q * std + mean``; by default the statistics training normalised it with
-    (:class:`sampo.data.state.StateNormalizer` of the store's ``train`` split), else (no store,
-    or no state in it) the identity.
+    stored state, ``q * std + mean``; by default the statistics training normalised it with:
+    those the model carries (``model.proprio_stats``, set by :func:`load_world` for a shipped
+    model), else the :class:`sampo.data.state.StateNormalizer` of the store's ``train`` split,
+    else (no store, or no state in it) the identity, with a warning where the observation
+    holds ``agent_pos``. A model that records its tokenizer's fingerprint
+    (``model.tokenizer_fingerprint``, set on loading) refuses another tokenizer.
     """
 
     def __init__(self, model, tokenizer, data, cfg: WorldEnvConfig | None = None,
@@ -130,6 +136,12 @@ class WorldSpec:
                 f"tokenizer: scales {tuple(tokenizer.scales)} differ from the model's "
                 f"{tuple(mcfg.scales)}"
             )
+        want = getattr(model, "tokenizer_fingerprint", None)
+        if want and tokenizer.fingerprint() != want:
+            raise ValueError(
+                f"tokenizer: fingerprint {tokenizer.fingerprint()}, but the model was trained "
+                f"with tokenizer {want}; pass the tokenizer saved with the model (load_world)"
+            )
         if cfg.obs_type == "pixels_agent_pos" and model.heads.proprio is None:
             raise ValueError(
                 "env.obs_type=pixels_agent_pos needs a proprioception head (model.proprio_dim > 0)"
@@ -142,10 +154,18 @@ class WorldSpec:
         self.image_shape = tuple(int(x) for x in meta.image_shape)
         self.proprio_dim = int(mcfg.proprio_dim)
         p = self.proprio_dim
-        if state_mean is None and state_std is None and p and self.store is not None:
-            norm = self._store_state_norm()
+        if state_mean is None and state_std is None and p:
+            state_mean, state_std = getattr(model, "proprio_stats", None) or (None, None)
+            norm = self._store_state_norm() if state_mean is None and self.store else None
             if norm is not None:
                 state_mean, state_std = norm.mean, norm.std
+            if state_mean is None and cfg.obs_type == "pixels_agent_pos":
+                warnings.warn(
+                    "agent_pos: no state statistics (no store with a state, none carried by the "
+                    "model, none given): the proprioception head's output is reported in its "
+                    "normalised units; pass state_mean / state_std",
+                    stacklevel=3,
+                )
         self.state_mean = (
             np.zeros(p, np.float32) if state_mean is None else np.asarray(state_mean, np.float32)
         )
@@ -215,10 +235,12 @@ class WorldSpec:
         """The context of a reset: ``options["frames"]`` (Tc, H, W, 3) uint8 with
         ``options["actions"]`` (Tc-1, A) raw (and optionally ``options["state"]`` (P,)); or
         ``options["episode"]`` of the store with ``options["start"]`` (default 0); or, without
-        either, an episode of the split and a start drawn from the environment's ``rng``."""
-        options = dict(options or {})
+        either, an episode of the split and a start drawn from the environment's ``rng``. Any
+        other key, ``start`` without ``episode``, or both kinds at once, is an error."""
+        options = check_reset_options(options)
         if options.get("frames") is not None:
-            return self._given_context(options)
+            return given_context(options, self.image_shape, self.meta.action_dim,
+                                 self.proprio_dim)  # fmt: skip
         if self.store is None:
             raise ValueError(
                 "options: no episode store was given, so reset needs options['frames']"
@@ -234,7 +256,7 @@ class WorldSpec:
                 )
             start = int(rng.integers(length - tc + 1))
         else:
-            ep, start = int(options["episode"]), int(options.get("start") or 0)
+            ep, start = options["episode"], options.get("start") or 0
         try:
             episode = self.store.episode(ep)
         except KeyError:
@@ -253,37 +275,6 @@ class WorldSpec:
         if episode.state is not None and episode.state.shape[-1] == self.proprio_dim:
             state = np.array(episode.state[start + tc - 1], dtype=np.float32)
         return Context(np.array(episode.frames[sl]), acts, state, ep, start)
-
-    def _given_context(self, options: dict) -> Context:
-        frames = np.asarray(options["frames"])
-        if frames.dtype != np.uint8 or frames.ndim != 4 or frames.shape[1:] != self.image_shape:
-            raise ValueError(
-                f"options['frames']: expected uint8 (Tc, {', '.join(map(str, self.image_shape))}), "
-                f"got {frames.dtype} {frames.shape}"
-            )
-        tc = frames.shape[0]
-        acts = options.get("actions")
-        if tc > 1:
-            if acts is None:
-                raise ValueError(
-                    f"options['actions']: {tc} context frames need {tc - 1} actions between them"
-                )
-            acts = np.asarray(acts, dtype=np.float32)
-            if acts.shape != (tc - 1, self.meta.action_dim):
-                raise ValueError(
-                    f"options['actions']: expected shape {(tc - 1, self.meta.action_dim)}, "
-                    f"got {acts.shape}"
-                )
-            if not np.isfinite(acts).all():
-                raise ValueError("options['actions']: holds NaN or inf")
-        state = options.get("state")
-        if state is not None:
-            state = np.asarray(state, dtype=np.float32)
-            if state.shape != (self.proprio_dim,):
-                raise ValueError(
-                    f"options['state']: expected shape ({self.proprio_dim},), got {state.shape}"
-                )
-        return Context(frames, acts if tc > 1 else None, state)
 
     def start(self, ctx: Context):
         """Encode and plan a context: ``(slot, agent_pos of its last frame or None)``."""

@@ -88,6 +88,12 @@ def model_dir(path) -> Path:
             f"{path}: a file; a world model is a directory (WorldModel.save_pretrained's, or a "
             "`sampo train` run directory)"
         )
+    if (path / "tokenizer.json").exists():
+        raise FileNotFoundError(
+            f"{path}: a tokenizer (tokenizer.json), not a world model; load it with "
+            "sampo.tokenizer.autoencoder.Tokenizer.from_pretrained, or pass the world model's "
+            "directory"
+        )
     if (path / "state.json").exists() and (path.parent / "model" / CONFIG_FILE).exists():
         raise FileNotFoundError(
             f"{path}: a training checkpoint (weights and optimiser state); the run's saved model "
@@ -110,10 +116,11 @@ def read_model_meta(directory) -> dict:
 
 
 def load_pretrained(directory, device="cpu"):
-
+    """The world model saved in ``directory`` (or in a ``sampo train`` run's ``model/``,
+    :func:`model_dir`), on ``device``, in eval mode; errors name the file and field."""
     from sampo.world.world_model import WorldModel
 
-    directory = Path(directory)
+    directory = model_dir(directory)
     meta = read_model_meta(directory)
     path = directory / CONFIG_FILE
     if meta.get("family", "sampo++") == "sampo":  # the conference baseline (model.family=sampo)
@@ -134,6 +141,8 @@ def load_pretrained(directory, device="cpu"):
         raise ValueError(f"{path}: field 'config': {exc}") from None
     model = WorldModel(cfg)
     load_checked_state(directory / WEIGHTS_FILE, model, "world-model", path)
+    # what it was trained with, for the checks of the code that pairs it with a tokenizer
+    model.tokenizer_fingerprint = (meta.get("tokenizer") or {}).get("fingerprint")
     if (meta.get("tokenizer") or {}).get("bundled"):  # decoded frames for rectification's flow
         from sampo.world.rectification import attach_tokenizer
 
@@ -146,7 +155,7 @@ def load_tokenizer(directory, device="cpu"):
     path; its fingerprint is checked against the one recorded at save time."""
     from sampo.tokenizer.autoencoder import Tokenizer
 
-    directory = Path(directory)
+    directory = model_dir(directory)
     tok = read_model_meta(directory).get("tokenizer") or {}
     if tok.get("bundled"):
         where = directory / TOKENIZER_DIR

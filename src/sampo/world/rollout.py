@@ -21,6 +21,7 @@ import torch
 from tqdm import tqdm
 
 from sampo.tokenizer.pyramid import build_pyramid
+from sampo.world.config import check_ode_steps
 from sampo.world.sampler import next_frame_fn
 
 
@@ -123,6 +124,17 @@ def decode_latents(tokenizer, latents: list[torch.Tensor], cast=None) -> torch.T
     return frames.reshape(n, horizon, *frames.shape[1:])
 
 
+def checked_steps(steps, cfg) -> list[int] | int | None:
+    """``steps`` of :func:`rollout`: None (the model's), one count >= 1 for every scale, or a
+    list with one count per scale (``check_ode_steps``)."""
+    if steps is None or (isinstance(steps, int) and not isinstance(steps, bool) and steps >= 1):
+        return steps
+    if isinstance(steps, (list, tuple)):
+        check_ode_steps(list(steps), cfg, "steps")
+        return list(steps)
+    raise ValueError(f"steps: an integer >= 1 or one per scale, got {steps!r}")
+
+
 @torch.no_grad()
 def rollout(
     model,
@@ -171,6 +183,7 @@ def rollout(
     ``encode(uint8 (N, H, W, 3)) -> f0`` and ``decode(f0 (N, C, h, w)) -> (N, 3, H, W)``.
     """
     cfg = model.cfg
+    steps = checked_steps(steps, cfg)
     was_training = model.training
     model.eval()
     dev = next(model.parameters()).device
