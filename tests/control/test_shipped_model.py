@@ -76,3 +76,23 @@ def test_every_way_into_the_shipped_model_maps_agent_pos_back_alike(shipped, tmp
     for env in envs:
         np.testing.assert_array_equal(env.world.state_mean, shipped.state_mean)
         np.testing.assert_array_equal(env.world.state_std, shipped.state_std)
+
+
+def test_the_shipped_env_resets_from_a_real_pusht_start_without_data(shipped):
+    """Careless API report A16: without a store a reset starts from gym-pusht (seeded, held
+    still for the context), so the shipped env is a drop-in Gymnasium environment."""
+    import warnings
+
+    import numpy as np
+    from gymnasium.utils.env_checker import check_env
+
+    env = shipped.env(obs_type="pixels_agent_pos")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # advice only: raw-unit action bounds, unbounded state
+        check_env(env)
+    first, info = env.reset(seed=4)
+    again, _ = env.reset(seed=4)
+    other, _ = env.reset(seed=5)
+    assert np.array_equal(first["pixels"], again["pixels"]) and info["episode"] == -1
+    assert not np.array_equal(first["pixels"], other["pixels"])
+    assert 0 <= first["agent_pos"].min() and first["agent_pos"].max() <= 512  # world units

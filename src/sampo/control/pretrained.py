@@ -115,10 +115,12 @@ class Pretrained:
         yield self.tokenizer
 
     def env(self, data=None, **kwargs):
-        """A :class:`WorldModelEnv` of this model. Without ``data`` (an episode store of the
-        same task, e.g. from ``sampo collect pusht``, for its context frames) every reset passes
-        its context frames (``options={"frames": ..., "actions": ...}``). The proprioception
-        head's state statistics are the shipped ones either way."""
+        """A :class:`WorldModelEnv` of this model. ``data``: an episode store of the same task
+        (e.g. from ``sampo collect pusht``) whose episodes resets start from; without it, a
+        reset without options starts from a real gym-pusht start (a PushT model,
+        :mod:`sampo.control.pusht_starts`), and ``options={"frames": ..., "actions": ...}``
+        gives any context. The proprioception head's state statistics are the shipped ones
+        either way."""
         from sampo.control.world_env import WorldModelEnv
 
         return WorldModelEnv(self.model, self.tokenizer, self._data(data), **self._stats(kwargs))
@@ -136,6 +138,9 @@ class Pretrained:
         return self.meta if data is None else data
 
     def _stats(self, kwargs: dict) -> dict:
+        from sampo.control.pusht_starts import pusht_starts_for
+
+        kwargs.setdefault("starts", pusht_starts_for(self.meta))
         if len(self.state_mean):
             kwargs.setdefault("state_mean", self.state_mean)
             kwargs.setdefault("state_std", self.state_std)

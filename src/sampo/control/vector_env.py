@@ -47,7 +47,7 @@ class WorldModelVectorEnv(VectorEnv):
                  config: WorldEnvConfig | None = None,
                  autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP,
                  render_mode: str | None = None, state_mean=None, state_std=None,
-                 **overrides) -> None:  # fmt: skip
+                 starts=None, **overrides) -> None:  # fmt: skip
         if (
             isinstance(num_envs, bool)
             or not isinstance(num_envs, (int, np.integer))
@@ -55,7 +55,7 @@ class WorldModelVectorEnv(VectorEnv):
         ):
             raise ValueError(f"num_envs: must be a whole number >= 1, got {num_envs!r}")
         config = replace(config or WorldEnvConfig(), **overrides)
-        self.world = WorldSpec(model, tokenizer, data, config, state_mean, state_std)
+        self.world = WorldSpec(model, tokenizer, data, config, state_mean, state_std, starts)
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode: must be None or 'rgb_array', got {render_mode!r}")
         self.render_mode = render_mode

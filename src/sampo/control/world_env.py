@@ -78,13 +78,13 @@ class WorldModelEnv(gym.Env):
 
     def __init__(self, model, tokenizer, data, config: WorldEnvConfig | None = None,
                  render_mode: str | None = None, state_mean=None, state_std=None,
-                 **overrides) -> None:  # fmt: skip
+                 starts=None, **overrides) -> None:  # fmt: skip
         config = config or WorldEnvConfig()
         if overrides:
             from dataclasses import replace
 
             config = replace(config, **overrides)
-        self.world = WorldSpec(model, tokenizer, data, config, state_mean, state_std)
+        self.world = WorldSpec(model, tokenizer, data, config, state_mean, state_std, starts)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode: must be None or 'rgb_array', got {render_mode!r}")
         self.render_mode = render_mode

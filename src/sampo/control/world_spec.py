@@ -96,6 +96,8 @@ class WorldSpec:
 
     ``data``: the episode store (or its path) the model was trained on, or just its
     :class:`DatasetMeta` (then every reset must pass ``frames`` in its options).
+    ``starts(rng, Tc) -> Context``: the context of a reset without options where no store is
+    given (e.g. :class:`sampo.control.pusht_starts.PushTStarts`, a real simulator's start).
     ``state_mean`` / ``state_std`` (P,): how the proprioception head's output maps back to the
     stored state, ``q * std + mean``; by default the statistics training normalised it with:
     those the model carries (``model.proprio_stats``, set by :func:`load_world` for a shipped
@@ -106,7 +108,7 @@ class WorldSpec:
     """
 
     def __init__(self, model, tokenizer, data, cfg: WorldEnvConfig | None = None,
-                 state_mean=None, state_std=None) -> None:  # fmt: skip
+                 state_mean=None, state_std=None, starts=None) -> None:  # fmt: skip
         self.cfg = cfg = cfg or WorldEnvConfig()
         cfg.validate()
         mcfg = model.cfg
@@ -146,7 +148,7 @@ class WorldSpec:
             raise ValueError(
                 "env.obs_type=pixels_agent_pos needs a proprioception head (model.proprio_dim > 0)"
             )
-        self.model, self.tokenizer = model, tokenizer
+        self.model, self.tokenizer, self.starts = model, tokenizer, starts
         self.normalizer = ActionNormalizer.from_meta(meta)
         self.stepper = make_stepper(
             model, tokenizer, list(cfg.ode_steps) or None, cfg.solver, cfg.dtype
@@ -242,6 +244,8 @@ class WorldSpec:
             return given_context(options, self.image_shape, self.meta.action_dim,
                                  self.proprio_dim)  # fmt: skip
         if self.store is None:
+            if self.starts is not None and options.get("episode") is None:
+                return self.starts(rng, self.cfg.context)
             raise ValueError(
                 "options: no episode store was given, so reset needs options['frames']"
             )
