@@ -95,4 +95,4 @@ def test_the_shipped_env_resets_from_a_real_pusht_start_without_data(shipped):
     other, _ = env.reset(seed=5)
     assert np.array_equal(first["pixels"], again["pixels"]) and info["episode"] == -1
     assert not np.array_equal(first["pixels"], other["pixels"])
-    assert 0 <= first["agent_pos"].min() and first["agent_pos"].max() <= 512  # world units
+    assert first["agent_pos"].min() >= 0 and first["agent_pos"].max() <= 512  # world units

@@ -81,3 +81,28 @@ def test_both_options_save_and_load(tmp_path):
         assert torch.equal(
             _uniform_velocity(model, a).velocity[0], _uniform_velocity(loaded, a).velocity[0]
         )
+
+
+def test_action_scale_is_a_factor_on_psi_input_that_keeps_psi_zero_at_the_noop(tmp_path):
+    """``action_scale`` (ours): psi reads s * ā, i.e. the same as fc1's weights times s, and
+    psi(0) = 0 still; it saves and loads, and a model saved before it loads as 1."""
+    psi1 = perturb(ActionEncoder(2, 16), std=0.5)
+    psi3 = ActionEncoder(2, 16, scale=3.0)
+    psi3.load_state_dict(psi1.state_dict())
+    a = torch.tensor([[0.3, -0.7], [0.0, 0.0]])
+    with torch.no_grad():
+        scaled = ActionEncoder(2, 16)
+        scaled.load_state_dict(psi1.state_dict())
+        scaled.fc1.weight.mul_(3.0)
+        assert torch.allclose(psi3(a), scaled(a), atol=1e-6)
+        assert not torch.allclose(psi3(a), psi1(a))
+        assert torch.equal(psi3(torch.zeros(4, 2)), torch.zeros(4, 16))
+    model = perturb(tiny_model(action_scale=2.5), std=0.1).eval()
+    loaded = load_pretrained(save_pretrained(model, tmp_path / "m"))
+    assert loaded.cfg.action_scale == 2.5
+    import json
+
+    meta = json.loads((tmp_path / "m" / "world_model.json").read_text())
+    meta["config"].pop("action_scale")
+    (tmp_path / "m" / "world_model.json").write_text(json.dumps(meta))
+    assert load_pretrained(tmp_path / "m").cfg.action_scale == 1.0

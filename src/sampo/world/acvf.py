@@ -30,15 +30,17 @@ from sampo.world.layers import RMSNorm
 class ActionEncoder(nn.Module):
     """``psi``: centred action ``ā (B, A) -> (B, E)`` with ``psi(0) = 0`` (no biases, SiLU).
     ``fourier > 0`` first maps ``ā`` to its Fourier features (ours; zero at ``ā = 0``,
-    :mod:`sampo.world.action_features`)."""
+    :mod:`sampo.world.action_features`); ``scale`` (ours, 1 = off) multiplies ``ā`` first."""
 
-    def __init__(self, action_dim: int, dim: int, fourier: int = 0) -> None:
+    def __init__(self, action_dim: int, dim: int, fourier: int = 0, scale: float = 1.0) -> None:
         super().__init__()
-        self.fourier = fourier
+        self.fourier, self.scale = fourier, float(scale)
         self.fc1 = nn.Linear(fourier_width(action_dim, fourier), dim, bias=False)
         self.fc2 = nn.Linear(dim, dim, bias=False)
 
     def forward(self, a: torch.Tensor) -> torch.Tensor:
+        if self.scale != 1.0:
+            a = a * self.scale
         return self.fc2(F.silu(self.fc1(fourier_action(a, self.fourier))))
 
 

@@ -63,6 +63,9 @@ class WorldModelConfig:
     # cell position, so the control atom of eq. (14) can put an effect where the action points.
     action_fourier: int = 0
     renderer_abs_pos: bool = False
+    # Ours (1 = the paper's network): psi reads action_scale * ā, a lever on how far into SiLU's
+    # curved range psi starts (PushT's centred commands have std ~0.45); psi(0) = 0 still
+    action_scale: float = 1.0
     gamma_max: float = 1.0  # bound of the channel gain g
     acvf_in_blocks: bool = True  # ACVF residual in every renderer block (and always in the head)
     acvf_basis_init: float = 0.02  # std of the small random scale basis B_s
@@ -249,6 +252,7 @@ class WorldModelConfig:
         )
         need(self.flow_motion_weight >= 0, "flow_motion_weight", "must be >= 0")
         need(0 <= self.action_fourier <= 12, "action_fourier", "must be in [0, 12]")
+        need(self.action_scale > 0, "action_scale", "must be > 0 (1 = off)")
         need(self.noop_perturb >= 0, "noop_perturb", "must be >= 0")
         need(0 <= self.noop_perturb_frac <= 1, "noop_perturb_frac", "must be in [0, 1]")
         for key in ("lambda_plan", "lambda_cf", "lambda_noop", "lambda_roll", "cf_margin"):

@@ -71,6 +71,7 @@ NETWORK_ADDED: dict[str, object] = {
     "renderer_abs_pos": False,
     "coarse_condition": "next",
     "coarse_fine_context": False,
+    "action_scale": 1.0,
 }
 
 

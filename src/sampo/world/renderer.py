@@ -133,7 +133,9 @@ class FlowRenderer(nn.Module):
         self.time_emb = FlowTimeEmbedding(d)
         self.state_proj = nn.Linear(cfg.planner_dim, d)
         if mode == "acvf":
-            self.psi = ActionEncoder(cfg.action_dim, cfg.action_embed_dim, cfg.action_fourier)
+            self.psi = ActionEncoder(
+                cfg.action_dim, cfg.action_embed_dim, cfg.action_fourier, cfg.action_scale
+            )
         elif mode in ("concat", "adaln"):
             self.action_emb = MLP(cfg.action_dim, d, d)
         elif mode == "crossattn":
