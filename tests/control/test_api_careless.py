@@ -202,3 +202,23 @@ def test_construction_checks_solver_dtype_and_vector_arguments(world):
         _, info = venv.reset(seed=np.int64(3))
     single = WorldModelEnv(model, tok, store).reset(seed=4)[1]
     assert info["start"][1] == single["start"] and info["episode"][1] == single["episode"]
+
+
+def test_scorer_and_vp2_name_a_wrong_action_size(world):
+    """A20: the action size, the context actions and an empty batch are named up front."""
+    model, tok, store = world
+    norm = ActionNormalizer.from_meta(store.meta)
+    frames = np.array(store.episode(0).frames[:2])
+    scorer = WorldModelScorer(model, tok, norm)
+    with pytest.raises(ValueError, match=r"context actions: 2 frames need the 1 raw actions"):
+        scorer.set_context(frames, np.zeros((3, 2)))
+    scorer.set_context(frames, np.zeros((1, 2)))
+    for bad in (np.zeros((4, 3, 3)), np.zeros((0, 3, 2)), np.zeros((4, 0, 2))):
+        with pytest.raises(ValueError, match=r"expected \(N >= 1, H >= 1, A=2\)"):
+            scorer(bad)
+    vp2 = VP2Predictor(model, tok, norm)
+    video = np.zeros((1, 2, 64, 64, 3), np.float32)
+    with pytest.raises(ValueError, match=r"A=2\), got \(1, 4, 3\)"):
+        vp2({"video": video, "actions": np.zeros((1, 4, 3))})
+    with pytest.raises(ValueError, match="divide uint8 frames by 255"):
+        vp2({"video": (video + 1) * 255, "actions": np.zeros((1, 4, 2))})

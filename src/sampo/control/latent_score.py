@@ -76,7 +76,13 @@ class WorldModelScorer:
         t = frames.shape[0]
         self._ctx_actions = None
         if t > 1:
-            acts = np.asarray(actions, np.float32).reshape(t - 1, -1)
+            acts = np.asarray(actions, np.float32)
+            want = (t - 1, self.model.cfg.action_dim)
+            if acts.shape != want:
+                raise ValueError(
+                    f"context actions: {t} frames need the {t - 1} raw actions between them, "
+                    f"shape {want}; got {acts.shape}"
+                )
             self._ctx_actions = torch.from_numpy(self.normalizer.center(acts))[None]
 
     @torch.no_grad()
@@ -86,8 +92,9 @@ class WorldModelScorer:
         if self.objective == "goal" and self._goal is None:
             raise RuntimeError("WorldModelScorer: objective=goal needs set_goal()")
         acts = np.asarray(actions, np.float32)
-        if acts.ndim != 3:
-            raise ValueError(f"actions: expected (N, H, A), got {acts.shape}")
+        a_dim = self.model.cfg.action_dim
+        if acts.ndim != 3 or acts.shape[0] < 1 or acts.shape[1] < 1 or acts.shape[2] != a_dim:
+            raise ValueError(f"actions: expected (N >= 1, H >= 1, A={a_dim}), got {acts.shape}")
         centred = torch.from_numpy(self.normalizer.center(acts))
         n = centred.shape[0]
         size = self.max_batch or n

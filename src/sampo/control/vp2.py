@@ -65,9 +65,15 @@ class VP2Predictor:
                 f"{given.dtype} with maximum {top:g}"
                 + ("; divide uint8 frames by 255" if top > 1 else "")
             )
-        if actions.ndim != 3 or actions.shape[0] != n or actions.shape[1] < t:
+        a_dim = self.model.cfg.action_dim
+        if (
+            actions.ndim != 3
+            or actions.shape[0] != n
+            or actions.shape[1] < t
+            or (actions.shape[2] != a_dim)
+        ):
             raise ValueError(
-                f"batch['actions']: expected (N={n}, n_ctx - 1 + horizon >= {t}, A), "
+                f"batch['actions']: expected (N={n}, n_ctx - 1 + horizon >= {t}, A={a_dim}), "
                 f"got {actions.shape}"
             )
         if not np.isfinite(actions).all():
