@@ -138,8 +138,9 @@ def test_ctrl_c_on_the_process_group_stops_a_pooled_collect_in_one_line(tmp_path
     proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True, env=env,
                             start_new_session=True)  # fmt: skip
     deadline = time.time() + 120
-    while not list(out.glob("episodes/*/episode.json")) and time.time() < deadline:
-        time.sleep(0.1)
+    while not (out / "meta.json").exists() and time.time() < deadline:
+        time.sleep(0.02)
+    time.sleep(0.5)  # the pool is started, its workers are still starting up: the racy moment
     os.killpg(proc.pid, signal.SIGINT)  # what the terminal does on Ctrl-C
     err = proc.communicate(timeout=60)[1]
     assert proc.returncode == 130, err

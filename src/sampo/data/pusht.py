@@ -14,9 +14,11 @@ byte whatever the number of workers, and an interrupted collection resumes where
 
 from __future__ import annotations
 
+import contextlib
 import json
 import multiprocessing as mp
 import signal
+import threading
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -171,10 +173,21 @@ def rollout_episode(cfg: CollectConfig, index: int) -> dict[str, np.ndarray]:
     }
 
 
-def _worker_init() -> None:
-    """A collection worker ignores SIGINT: the terminal sends Ctrl-C to the whole process group,
-    and a worker's KeyboardInterrupt would print its traceback (careless report C8)."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+@contextlib.contextmanager
+def _children_ignore_sigint():
+    """Processes started inside ignore SIGINT from their first instruction (an ignored signal
+    stays ignored through exec, and Python then installs no handler): the terminal sends Ctrl-C
+    to the whole process group, and a collection worker's KeyboardInterrupt, even one still
+    starting up, would print its traceback (careless report C8). This process ignores it only
+    while the pool starts."""
+    if threading.current_thread() is not threading.main_thread():
+        yield  # signal handlers can only be set from the main thread
+        return
+    before = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:  # None: a handler set outside Python; Python's own is the nearest
+        signal.signal(signal.SIGINT, signal.default_int_handler if before is None else before)
 
 
 def _collect_one(job: tuple[CollectConfig, int, str]) -> int:
@@ -262,8 +275,9 @@ def collect_pusht(
         # the workers leave Ctrl-C to this process, which stops them (the pool's exit
         # terminates them) and reports it in one line; a half-written episode is cleaned up
         # on the rerun (clean_partial_episodes above)
-        ctx = mp.get_context("spawn")
-        with ctx.Pool(min(cfg.workers, len(todo)), initializer=_worker_init) as pool:
+        with _children_ignore_sigint():
+            pool = mp.get_context("spawn").Pool(min(cfg.workers, len(todo)))
+        with pool:
             for _ in pool.imap_unordered(_collect_one, todo):
                 bar.update(1)
     bar.close()
