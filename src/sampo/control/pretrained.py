@@ -123,7 +123,8 @@ class Pretrained:
         either way."""
         from sampo.control.world_env import WorldModelEnv
 
-        return WorldModelEnv(self.model, self.tokenizer, self._data(data), **self._stats(kwargs))
+        kwargs = self._env_kwargs(kwargs)
+        return WorldModelEnv(self.model, self.tokenizer, self._data(data), **kwargs)
 
     def vector_env(self, num_envs: int, data=None, **kwargs):
         """The :class:`WorldModelVectorEnv` of ``num_envs`` environments of this model (``data``
@@ -131,13 +132,14 @@ class Pretrained:
         from sampo.control.vector_env import WorldModelVectorEnv
 
         return WorldModelVectorEnv(
-            self.model, self.tokenizer, self._data(data), num_envs, **self._stats(kwargs)
+            self.model, self.tokenizer, self._data(data), num_envs, **self._env_kwargs(kwargs)
         )
 
     def _data(self, data):
         return self.meta if data is None else data
 
-    def _stats(self, kwargs: dict) -> dict:
+    def _env_kwargs(self, kwargs: dict) -> dict:
+        """``kwargs`` with this model's defaults: its resets' starts and state statistics."""
         from sampo.control.pusht_starts import pusht_starts_for
 
         kwargs.setdefault("starts", pusht_starts_for(self.meta))

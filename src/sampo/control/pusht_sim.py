@@ -142,6 +142,17 @@ def set_scene(env, agent: np.ndarray, block_pose: np.ndarray) -> None:
             shape.cache_bb()
 
 
+def hold_still(env, obs: dict, steps: int) -> tuple[list[np.ndarray], dict]:
+    """Hold the agent still for ``steps`` simulator steps (its own position as the target: the
+    no-op command) from the observation ``obs``: (the ``steps + 1`` frames, ``obs`` first; the
+    last observation)."""
+    frames = [obs["pixels"]]
+    for _ in range(steps):
+        obs, *_ = env.step(np.array(env.agent.position))
+        frames.append(obs["pixels"])
+    return frames, obs
+
+
 def coverage(env) -> float:
     """The share of the goal T that the block covers (gym-pusht's own computation)."""
     return float(env.unwrapped._get_coverage())

@@ -25,17 +25,12 @@ class PushTStarts:
         self._env = None
 
     def __call__(self, rng: np.random.Generator, tc: int) -> Context:
-        from sampo.control.pusht_sim import make_env
+        from sampo.control.pusht_sim import hold_still, make_env
 
         if self._env is None:
             self._env = make_env(self.image_size)
-        env = self._env
-        seed = int(rng.integers(2**31 - 1))
-        obs, _ = env.reset(seed=seed)
-        frames = [obs["pixels"]]
-        for _ in range(tc - 1):
-            obs, *_ = env.step(np.array(env.agent.position))
-            frames.append(obs["pixels"])
+        obs, _ = self._env.reset(seed=int(rng.integers(2**31 - 1)))
+        frames, obs = hold_still(self._env, obs, tc - 1)
         state = np.asarray(obs["agent_pos"], np.float32)
         return Context(np.stack(frames), np.zeros((tc - 1, 2), np.float32), state, -1, 0)
 

@@ -27,6 +27,7 @@ from sampo.control.pusht_sim import (
     SimState,
     clone_state,
     coverage,
+    hold_still,
     make_env,
     physics_step,
     restore_state,
@@ -119,10 +120,7 @@ def run_episode(
     if scene is not None:
         set_scene(u, *scene)
         obs = u.get_obs()
-    context = [obs["pixels"]]
-    for _ in range(warmup):
-        obs, *_ = u.step(np.array(u.agent.position))
-        context.append(obs["pixels"])
+    context, obs = hold_still(u, obs, warmup)
     if callable(getattr(policy, "reset", None)):
         policy.reset(policy_seed)
     name = getattr(policy, "name", type(policy).__name__)

@@ -66,12 +66,8 @@ class VP2Predictor:
                 + ("; divide uint8 frames by 255" if top > 1 else "")
             )
         a_dim = self.model.cfg.action_dim
-        if (
-            actions.ndim != 3
-            or actions.shape[0] != n
-            or actions.shape[1] < t
-            or (actions.shape[2] != a_dim)
-        ):
+        fits = actions.ndim == 3 and actions.shape[0] == n and actions.shape[1] >= t
+        if not fits or actions.shape[2] != a_dim:
             raise ValueError(
                 f"batch['actions']: expected (N={n}, n_ctx - 1 + horizon >= {t}, A={a_dim}), "
                 f"got {actions.shape}"

@@ -139,10 +139,11 @@ class WorldSpec:
                 f"{tuple(mcfg.scales)}"
             )
         want = getattr(model, "tokenizer_fingerprint", None)
-        if want and tokenizer.fingerprint() != want:
+        have = tokenizer.fingerprint() if want else None
+        if want and have != want:
             raise ValueError(
-                f"tokenizer: fingerprint {tokenizer.fingerprint()}, but the model was trained "
-                f"with tokenizer {want}; pass the tokenizer saved with the model (load_world)"
+                f"tokenizer: fingerprint {have}, but the model was trained with tokenizer "
+                f"{want}; pass the tokenizer saved with the model (load_world)"
             )
         if cfg.obs_type == "pixels_agent_pos" and model.heads.proprio is None:
             raise ValueError(
