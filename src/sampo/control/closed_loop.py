@@ -16,6 +16,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 
 from sampo.control.policies import CallablePolicy, Policy, as_chunk
@@ -68,6 +69,22 @@ def _frame_of(obs) -> np.ndarray:
     return np.asarray(obs["pixels"] if isinstance(obs, dict) else obs).copy()
 
 
+# the wrappers gym.make adds that change nothing a step returns: step_chunk may go past them
+PASSIVE_WRAPPERS = (gym.wrappers.OrderEnforcing, gym.wrappers.PassiveEnvChecker)
+
+
+def _behind_passive_wrappers(env):
+    """``env.unwrapped`` where only passive wrappers stand in front of it, else None: any other
+    wrapper's step (a time limit, a reward transform) would be skipped by the bare environment's
+    ``step_chunk``."""
+    inner = env
+    while inner is not inner.unwrapped:
+        if not isinstance(inner, PASSIVE_WRAPPERS):
+            return None
+        inner = inner.env
+    return inner
+
+
 def run_closed_loop(env, policy: Policy, chunk: int, chunks: int, *, seed: int | None = None,
                     options: dict | None = None, record: str = "chunks") -> Trajectory:  # fmt: skip
     """Run ``policy`` for ``chunks`` chunks of ``chunk`` actions from ``env.reset(seed, options)``
@@ -75,7 +92,8 @@ def run_closed_loop(env, policy: Policy, chunk: int, chunks: int, *, seed: int |
     ``chunk`` actions executed; one action ``(A,)`` is held for the chunk. A plain function is
     taken as :class:`CallablePolicy`. The policy's chunk goes through ``env.step`` (every
     wrapper's), or through the environment's ``step_chunk`` in one call where ``env`` is a bare
-    world-model environment. ``record``: ``"chunks"`` keeps the policy's inputs, ``"all"`` also
+    world-model environment (behind no wrapper but ``gym.make``'s order and passive checkers).
+    ``record``: ``"chunks"`` keeps the policy's inputs, ``"all"`` also
     every frame (a video of the episode), ``"none"`` neither."""
     if not callable(getattr(policy, "act", None)):
         if not callable(policy):
@@ -92,8 +110,8 @@ def run_closed_loop(env, policy: Policy, chunk: int, chunks: int, *, seed: int |
     obs, _ = env.reset(seed=seed, options=options)
     policy.reset()
     observe = getattr(policy, "observe", None)
-    # a wrapper's step would be skipped by the bare environment's step_chunk
-    fast = getattr(env, "step_chunk", None) if env is env.unwrapped else None
+    bare = _behind_passive_wrappers(env)
+    fast = getattr(bare, "step_chunk", None) if bare is not None else None
     use_fast = callable(fast) and not callable(observe) and record != "all"
     acts, rewards, success, infos, seen, frames = [], [], [], [], [], []
     if record == "all":
