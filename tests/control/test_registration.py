@@ -4,6 +4,8 @@ the closed loop keeps its batched chunk path behind ``gym.make``'s passive wrapp
 
 from __future__ import annotations
 
+import shutil
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -44,7 +46,7 @@ def test_make_vec_builds_one_batched_env():
 
 def test_a_saved_checkpoint_needs_its_store(saved):
     path, store = saved
-    with pytest.raises(ValueError, match="data: .* needs the episode store"):
+    with pytest.raises(ValueError, match="data: .* names no store"):
         gym.make(ENV_ID, checkpoint=str(path))
     env = gym.make(
         ENV_ID, checkpoint=str(path), data=store, max_episode_steps=3, terminate_on_success=False
@@ -59,6 +61,19 @@ def test_a_saved_checkpoint_needs_its_store(saved):
     assert steps == 3  # gym.make's max_episode_steps: Gymnasium's TimeLimit
     with pytest.raises(FileNotFoundError, match="not found"):
         gym.make(ENV_ID, checkpoint=str(path / "missing"))
+
+
+def test_a_training_run_finds_its_store_in_its_config(saved, tmp_path):
+    """A ``sampo train`` run directory names its store (``data.dir`` of ``config.yaml``), as the
+    commands read it."""
+    path, store = saved
+    run = tmp_path / "run"
+    shutil.copytree(path, run / "model")
+    (run / "config.yaml").write_text(f"data:\n  dir: {store.root}\n")
+    env = gym.make(ENV_ID, checkpoint=str(run))
+    assert env.unwrapped.world.store.root == store.root
+    venv = gym.make_vec(ENV_ID, num_envs=2, checkpoint=str(run))
+    assert venv.num_envs == 2
 
 
 def test_the_closed_loop_keeps_its_chunk_path_behind_passive_wrappers(saved, monkeypatch):

@@ -75,6 +75,24 @@ def resolve_checkpoint(arg: str | Path | None, default: str = DEFAULT) -> Path:
     return path
 
 
+def training_store(checkpoint: str | Path) -> Path | None:
+    """The episode store a ``sampo train`` run was trained on: ``data.dir`` of its
+    ``config.yaml`` (in the run directory, or beside a ``model/`` directory); None without one."""
+    import yaml
+
+    ckpt = Path(checkpoint)
+    for cfg in (ckpt / "config.yaml", ckpt.parent / "config.yaml"):
+        if cfg.is_file():
+            try:
+                doc = yaml.safe_load(cfg.read_text()) or {}
+            except yaml.YAMLError as exc:
+                raise ValueError(f"{cfg}: not valid YAML ({exc.__class__.__name__})") from None
+            d = (doc.get("data") or {}).get("dir") if isinstance(doc, dict) else None
+            if d:
+                return Path(d)
+    return None
+
+
 def read_dataset_info(directory: str | Path) -> tuple[DatasetMeta, np.ndarray, np.ndarray] | None:
     """``(meta, state_mean, state_std)`` from a shipped model's ``dataset.json``; None for a
     checkpoint without one (an ordinary saved model). Errors name the file and field."""

@@ -4,7 +4,8 @@ imported.
 
 Both take ``checkpoint`` (a saved world model, a ``sampo train`` run directory or
 ``pretrained:NAME``; the shipped PushT model when left out), ``data`` (the episode store resets
-start from; optional for a shipped model, which carries its dataset's metadata), ``device`` and
+start from; by default a ``sampo train`` run's ``data.dir``, and optional for a shipped model,
+which carries its dataset's metadata), ``device`` and
 any :class:`~sampo.control.world_spec.WorldEnvConfig` field as a keyword. ``gym.make`` wraps the
 environment in Gymnasium's order and passive checkers (no time limit unless
 ``max_episode_steps`` is given: the environment truncates at its own ``max_episode_steps``);
@@ -30,12 +31,20 @@ def _load(checkpoint, device: str):
     return None, load_world(path, device)
 
 
-def _need_data(checkpoint, data) -> None:
-    if data is None:
+def _store(checkpoint, data):
+    """``data``, else the store of the training run (``data.dir`` of its ``config.yaml``)."""
+    from sampo.control.pretrained import resolve_checkpoint, training_store
+
+    if data is not None:
+        return data
+    found = training_store(resolve_checkpoint(checkpoint))
+    if found is None:
         raise ValueError(
-            f"data: {checkpoint} is not a shipped model, so its environment needs the episode "
-            "store it was trained on (data=PATH)"
+            f"data: {checkpoint} is not a shipped model and names no store (no run config.yaml "
+            "with data.dir), so its environment needs the episode store it was trained on "
+            "(data=PATH)"
         )
+    return found
 
 
 def make_env(checkpoint=None, data=None, device: str = "cpu", **kwargs):
@@ -46,8 +55,7 @@ def make_env(checkpoint=None, data=None, device: str = "cpu", **kwargs):
     shipped, loaded = _load(checkpoint, device)
     if shipped is not None:
         return shipped.env(data, **kwargs)
-    _need_data(checkpoint, data)
-    return WorldModelEnv(*loaded, data, **kwargs)
+    return WorldModelEnv(*loaded, _store(checkpoint, data), **kwargs)
 
 
 def make_vector_env(num_envs: int = 1, checkpoint=None, data=None, device: str = "cpu", **kwargs):
@@ -58,8 +66,7 @@ def make_vector_env(num_envs: int = 1, checkpoint=None, data=None, device: str =
     shipped, loaded = _load(checkpoint, device)
     if shipped is not None:
         return shipped.vector_env(num_envs, data, **kwargs)
-    _need_data(checkpoint, data)
-    return WorldModelVectorEnv(*loaded, data, num_envs, **kwargs)
+    return WorldModelVectorEnv(*loaded, _store(checkpoint, data), num_envs, **kwargs)
 
 
 def register_envs() -> None:

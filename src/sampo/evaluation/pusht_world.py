@@ -23,12 +23,12 @@ from functools import cached_property
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 from sampo.control.pretrained import (
     DATASET_FILE,
     read_dataset_info,
     resolve_checkpoint,
+    training_store,
     world_fingerprint,
 )
 from sampo.control.world_spec import load_world
@@ -119,15 +119,9 @@ def resolve_data(checkpoint: str | Path, data: str | Path | None) -> Path:
     ckpt = Path(checkpoint)
     if (ckpt / DATASET_FILE).is_file():
         return ckpt / DATASET_FILE
-    for cfg in (ckpt / "config.yaml", ckpt.parent / "config.yaml"):
-        if cfg.is_file():
-            try:
-                doc = yaml.safe_load(cfg.read_text()) or {}
-            except yaml.YAMLError as exc:
-                raise ValueError(f"{cfg}: not valid YAML ({exc.__class__.__name__})") from None
-            d = (doc.get("data") or {}).get("dir") if isinstance(doc, dict) else None
-            if d:
-                return Path(d)
+    store = training_store(ckpt)
+    if store is not None:
+        return store
     raise ValueError(
         f"--data DIR is required: {ckpt} has no run config.yaml naming its data (data.dir)"
     )
