@@ -300,3 +300,24 @@ def test_training_never_writes_into_a_dataset_cache_or_saved_model(capsys, world
             line = one_error(capsys, *argv, "--out", target)
             assert f"{target}: holds " in line and "not a training run" in line, line
     assert sorted(p.relative_to(data) for p in data.rglob("*")) == before
+
+
+@pytest.mark.parametrize(
+    "argv, missing",
+    [
+        (["collect", "pusht"], "--out"),
+        (["train-tokenizer"], "--data, --out"),
+        (["encode", "--tokenizer", "tk"], "--data, --out"),
+        (["train", "--tokenizer", "tk"], "--data, --out"),
+    ],
+)
+def test_required_directories_are_required_in_the_usage_too(capsys, argv, missing):
+    """The usage line shows --data / --out unbracketed, and leaving them out is argparse's one
+    error line naming them, before any work."""
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    err = capsys.readouterr().err
+    assert exc.value.code == 2
+    assert f"the following arguments are required: {missing}" in err.splitlines()[-1]
+    usage = err.split("error:")[0]
+    assert "--out DIR" in usage and "[--out DIR]" not in usage

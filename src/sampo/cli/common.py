@@ -7,11 +7,12 @@ import re
 
 
 def add_common(p: argparse.ArgumentParser, data: bool = True, out: bool = True) -> None:
-    """The options every data command shares."""
+    """The options every data command shares (``--data`` / ``--out`` required where present)."""
     if data:
-        p.add_argument("--data", metavar="DIR", help="episode store to read")
+        p.add_argument("--data", metavar="DIR", required=True, help="episode store to read")
     if out:
-        p.add_argument("--out", metavar="DIR", help="run or dataset directory to write")
+        p.add_argument("--out", metavar="DIR", required=True,
+                       help="run or dataset directory to write")  # fmt: skip
     p.add_argument("--preset", metavar="NAME", help="shipped YAML preset (or path to a YAML file)")
     p.add_argument("overrides", nargs="*", metavar="key=value", help="config overrides")
 
@@ -127,10 +128,3 @@ def add_tokenizer(p: argparse.ArgumentParser) -> None:
         required=True,
         help="tokenizer run directory (from train-tokenizer) or saved tokenizer",
     )
-
-
-def require(args: argparse.Namespace, *names: str) -> None:
-    """Refuse a command run without the ``--data`` / ``--out`` directories it needs."""
-    for name in names:
-        if not getattr(args, name, None):
-            raise ValueError(f"--{name} DIR is required")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from sampo.cli.common import add_common, require
+from sampo.cli.common import add_common
 from sampo.core.config import load_config
 from sampo.data.pusht import CollectConfig, collect_pusht
 from sampo.data.store import EpisodeStore
@@ -52,7 +52,6 @@ def collect_config_from_args(args: argparse.Namespace) -> CollectConfig:
 
 
 def cmd_collect(args: argparse.Namespace) -> int:
-    require(args, "out")
     cfg = collect_config_from_args(args)
     summary = collect_pusht(args.out, cfg, progress=not args.quiet)
     print(format_summary(summary))

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from sampo.cli.common import add_common, add_tokenizer, interrupted_status, require
+from sampo.cli.common import add_common, add_tokenizer, interrupted_status
 from sampo.core.config import load_config
 from sampo.tokenizer.cache import EncodeConfig
 
@@ -55,7 +55,6 @@ def cmd_train_tokenizer(args: argparse.Namespace) -> int:
     from sampo.tokenizer.train import TrainingInterrupted, train_tokenizer
     from sampo.tokenizer.vq_config import load_tokenizer_config  # model.kind=vq: the VQ one
 
-    require(args, "data", "out")
     cfg = load_tokenizer_config(args.preset, args.overrides)
     try:
         m = train_tokenizer(args.data, args.out, cfg, progress=not args.quiet)
@@ -81,7 +80,6 @@ def cmd_encode(args: argparse.Namespace) -> int:
     from sampo.tokenizer.autoencoder import Tokenizer
     from sampo.tokenizer.cache import encode_dataset
 
-    require(args, "data", "out")
     section = "encode" if args.preset else None
     cfg = load_config(EncodeConfig, preset=args.preset, overrides=args.overrides, section=section)
     tokenizer = Tokenizer.from_pretrained(args.tokenizer, device=cfg.device)

@@ -6,7 +6,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from sampo.cli.common import add_common, add_tokenizer, interrupted_status, require
+from sampo.cli.common import add_common, add_tokenizer, interrupted_status
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -69,7 +69,6 @@ def register(sub: argparse._SubParsersAction) -> None:
 def cmd_train(args: argparse.Namespace) -> int:
     from sampo.world.train import load_world_config, train_world_model
 
-    require(args, "data", "out")
     cfg = load_world_config(args.preset, args.overrides)
     if args.quiet:
         cfg.train.progress = False
@@ -105,7 +104,6 @@ def cmd_distill(args: argparse.Namespace) -> int:
     from sampo.control.pretrained import resolve_checkpoint
     from sampo.world.distill_run import distill_world_model, load_distill_config
 
-    require(args, "data", "out")
     overrides = list(args.overrides)
     if args.model is not None and "=" in args.model:  # an override, not MODEL
         overrides.insert(0, args.model)
