@@ -33,7 +33,8 @@ def _with_flags(run: Callable[[], Any]) -> Any:
         raise ConfigError(_KEY.sub(flag, str(exc))) from None
 
 
-def _common(p: argparse.ArgumentParser) -> None:
+def _common(p: argparse.ArgumentParser, per: str) -> None:
+    """The options simulate and plan share; ``per``: what one episode count is of."""
     add_checkpoint(p)
     p.add_argument("--out", metavar="DIR", required=True, help="directory to write")
     p.add_argument(
@@ -42,8 +43,7 @@ def _common(p: argparse.ArgumentParser) -> None:
         help="the model's PushT episode store (default: the run's data.dir, or a shipped "
         "model's own metadata)",
     )
-    p.add_argument("--episodes", type=int, default=10,
-                   help="episodes per policy (simulate) or method (plan), 10")  # fmt: skip
+    p.add_argument("--episodes", type=int, default=10, help=f"episodes per {per} (10)")
     p.add_argument("--steps", type=int, default=100, help="actions per episode at most (100)")
     p.add_argument("--seed", type=int, default=0, help="seed of the initial states (0)")
     p.add_argument("--context", type=int, default=2, help="real context frames Tc (2)")
@@ -65,7 +65,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "OUT/ranking_scatter.png and OUT/videos/*.mp4 (real | imagined). Resumable."
         ),
     )
-    _common(p)
+    _common(p, "policy, in each of the real simulator and the model")
     p.add_argument("--policies", nargs="+", metavar="NAME",
                    help="camera-only policies of sampo.control.pusht_policies (default: all six: "
                         "pose_pusher, pose_pusher_noise25, pose_pusher_noise60, centroid_pusher, "
@@ -101,7 +101,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "per scale; --vp2 for VP²'s 200 samples, H 10, replanning every step. Resumable."
         ),
     )
-    _common(p)
+    _common(p, "method (world_model, oracle, random)")
     p.add_argument("--planner", choices=("cem", "mppi"), default="cem",
                    help="sampling-based optimiser of the action sequence (cem)")  # fmt: skip
     p.add_argument("--samples", type=int, help="candidates per iteration (48; --vp2: 200)")
