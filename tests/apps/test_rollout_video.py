@@ -135,3 +135,28 @@ def test_inference_options_reach_the_model_and_bad_ones_are_refused(
     ns = argparse.Namespace(checkpoint="model.action_guidance=2", inference=["model.top_k=3"])
     assert inference_overrides(ns) == ["model.action_guidance=2", "model.top_k=3"]
     assert ns.checkpoint is None
+
+
+def test_an_action_free_model_rolls_out_from_the_context_alone(run, tmp_path, capsys):
+    """Careless import report I1: a video model (action_conditioned=false) imagines the episode
+    from its context, on a store with actions or without, and refuses an actions file."""
+    from tests.helpers.task_world import task_model
+    from tests.helpers.tiny_world import tiny_tokenizer
+
+    ckpt = tmp_path / "free"
+    task_model("action_conditioned=false").save_pretrained(ckpt, tokenizer=tiny_tokenizer())
+    cfg = RolloutVideoConfig(episode=1, start=2, steps=3)
+    res = rollout_video(ckpt, run / "data", tmp_path / "f.mp4", cfg)
+    assert res["steps"] == 3 and len(res["psnr"]) == 3 and res["actions"].startswith("none")
+    model, tok = load_world(ckpt)
+    ep = EpisodeStore.open(run / "data").episode(1)
+    out = model.rollout(np.array(ep.frames[2:4])[None], None, horizon=3, tokenizer=tok, seed=0)
+    real = torch.from_numpy(np.array(ep.frames[4:7])).permute(0, 3, 1, 2)
+    assert np.allclose(res["psnr"], psnr(out.frames[0].clamp(0, 1), real).numpy(), atol=1e-3)
+    everything = rollout_video(ckpt, run / "data", tmp_path / "g.mp4", RolloutVideoConfig())
+    assert everything["steps"] == len(ep) - 2  # every frame after the context
+    actions = tmp_path / "a.json"
+    actions.write_text(json.dumps([[1.0, 0.0]]))
+    rc = main(["rollout", str(ckpt), "--data", str(run / "data"), "--out", str(tmp_path / "h.mp4"),
+               "--actions", str(actions)])  # fmt: skip
+    assert rc == 2 and "action-free model" in capsys.readouterr().err

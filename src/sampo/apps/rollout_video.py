@@ -6,7 +6,8 @@ cache), or under actions read from a file (``.npy`` of shape (K, A), or ``.json`
 lists, or ``{"actions": [...]}``), in the dataset's raw units (clipped to its bounds, as the
 environments do). Every frame of the video shows the real frame and the imagined one side by side,
 with the frame index and the per-frame PSNR of the imagined frame against the real one drawn on;
-the strip shows ``strip`` frames spread over the rollout, real above imagined.
+the strip shows ``strip`` frames spread over the rollout, real above imagined. An action-free
+(video) model imagines the rest of the episode from the context alone.
 """
 
 from __future__ import annotations
@@ -80,7 +81,10 @@ def rollout_video(checkpoint, data, out, cfg: RolloutVideoConfig | None = None,
     meta = store.meta
     model, tok = load_world(checkpoint, inference=cfg.inference)
     check_store_fits(tok, store)
-    if meta.action_free or meta.action_dim != model.cfg.action_dim:
+    free = not model.cfg.action_conditioned  # a video model: imagines without actions
+    if free and actions_file is not None:
+        raise ValueError(f"--actions: {checkpoint} is an action-free model; it takes no actions")
+    if not free and (meta.action_free or meta.action_dim != model.cfg.action_dim):
         raise ValueError(
             f"{store.root}: the dataset's actions ({meta.action_dim}) do not fit the model's "
             f"action_dim={model.cfg.action_dim}"
@@ -101,25 +105,31 @@ def rollout_video(checkpoint, data, out, cfg: RolloutVideoConfig | None = None,
             f"--start: must be in 0 .. {last} for episode {cfg.episode} of {length} frames with "
             f"{tc} context frames, got {cfg.start}"
         )
-    if ep.actions is None:
-        raise ValueError(f"{store.root}: episode {cfg.episode} has no actions")
-    true_acts = np.asarray(ep.actions, dtype=np.float32)
-    first = cfg.start + tc - 1  # index of the action out of the last context frame
-    plan = (
-        true_acts[first:] if actions_file is None else read_actions(actions_file, meta.action_dim)
-    )
-    steps = len(plan) if cfg.steps is None else cfg.steps
-    if not 1 <= steps <= len(plan):
-        raise ValueError(f"--steps: must be in 1 .. {len(plan)} here, got {steps}")
-    plan = plan[:steps]
-    lo, hi = np.asarray(meta.action_low, np.float32), np.asarray(meta.action_high, np.float32)
-    clipped = int(np.any((plan < lo) | (plan > hi), axis=1).sum())
-    plan = np.clip(plan, lo, hi)
-    norm = ActionNormalizer.from_meta(meta)
     ctx_frames = np.array(ep.frames[cfg.start : cfg.start + tc])
-    ctx_acts = torch.from_numpy(norm.center(true_acts[cfg.start : first]))[None]
+    first = cfg.start + tc - 1  # index of the action out of the last context frame
+    if free:
+        available = length - tc - cfg.start  # the real frames after the context
+        steps = available if cfg.steps is None else cfg.steps
+        if not 1 <= steps <= available:
+            raise ValueError(f"--steps: must be in 1 .. {available} here, got {steps}")
+        clipped, plan, ctx_acts = 0, None, None
+    else:
+        if ep.actions is None:
+            raise ValueError(f"{store.root}: episode {cfg.episode} has no actions")
+        true_acts = np.asarray(ep.actions, dtype=np.float32)
+        plan = true_acts[first:] if actions_file is None else read_actions(actions_file,
+                                                                           meta.action_dim)  # fmt: skip
+        steps = len(plan) if cfg.steps is None else cfg.steps
+        if not 1 <= steps <= len(plan):
+            raise ValueError(f"--steps: must be in 1 .. {len(plan)} here, got {steps}")
+        plan = plan[:steps]
+        lo, hi = np.asarray(meta.action_low, np.float32), np.asarray(meta.action_high, np.float32)
+        clipped = int(np.any((plan < lo) | (plan > hi), axis=1).sum())
+        norm = ActionNormalizer.from_meta(meta)
+        plan = torch.from_numpy(norm.center(np.clip(plan, lo, hi)))[None]
+        ctx_acts = torch.from_numpy(norm.center(true_acts[cfg.start : first]))[None]
     res = model.rollout(
-        ctx_frames[None], torch.from_numpy(norm.center(plan))[None],
+        ctx_frames[None], plan, horizon=steps if free else None,
         context_actions=ctx_acts if tc > 1 else None, tokenizer=tok, seed=cfg.seed,
         steps=list(cfg.ode_steps) or None, dtype=cfg.dtype,
     )  # fmt: skip
@@ -165,7 +175,8 @@ def rollout_video(checkpoint, data, out, cfg: RolloutVideoConfig | None = None,
         "episode": cfg.episode,
         "start": cfg.start,
         "steps": steps,
-        "actions": "episode" if actions_file is None else str(actions_file),
+        "actions": "none (action-free model)" if free else (
+            "episode" if actions_file is None else str(actions_file)),
         "clipped_actions": clipped,
         "psnr": [round(x, 3) for x in db],
         "mean_psnr": float(np.mean(db)) if db else None,
