@@ -284,3 +284,30 @@ def test_init_from_a_shipped_model_checks_its_card(world, tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()[-1]
     assert f"{copy / 'card.json'}: field 'fingerprint.world_model' {'0' * 16}" in err
     assert not (tmp_path / "run").exists()
+
+
+def test_a_tokenizer_of_other_scales_refits_the_per_scale_settings(world, tmp_path, capsys):
+    """Careless import report I2: a config written for 4 scales (the preset's) beside a 3-scale
+    tokenizer trains, its per-scale lists refitted (the finest entry kept) with one warning that
+    names every key; a list given for the tokenizer's scales together with them is taken."""
+    from sampo.core.config import load_config
+    from sampo.tokenizer.autoencoder import Tokenizer, TokenizerConfig
+    from tests.helpers.tiny_world import TINY_TOKENIZER
+
+    torch.manual_seed(0)
+    tok = Tokenizer(load_config(TokenizerConfig, overrides=[*TINY_TOKENIZER, "scales=[2,4,8]"]))
+    tok.eval().save_pretrained(tmp_path / "tok3")
+    run = tmp_path / "run3"
+    argv = ["train", "--data", str(world / "data"), "--tokenizer", str(tmp_path / "tok3"),
+            "--out", str(run), *TINY, "train.eval_every=0", "train.sample_every=0"]  # fmt: skip
+    assert main([*argv, "model.ode_steps=[3,3,2,1]", "model.flow_weights=[0.5,0.5,1,2]"]) == 0
+    err = capsys.readouterr().err
+    assert "model.ode_steps: [3, 3, 2, 1] -> [3, 3, 1]" in err
+    assert "model.flow_weights: [0.5, 0.5, 1.0, 2.0] -> [0.5, 0.5, 2.0]" in err
+    assert "rollout.omega_scale: [1.0, 1.0, 0.5, 0.25] -> [1.0, 1.0, 0.25]" in err
+    model = WorldModel.from_pretrained(run / "model")
+    assert list(model.cfg.scales) == [2, 4, 8] and list(model.cfg.ode_steps) == [3, 3, 1]
+    chosen = ["model.scales=[2,4,8]", "model.ode_steps=[1,2,3]", "rollout.omega_scale=[1,1,1]"]
+    assert main([*argv[:6], str(tmp_path / "run3b"), *argv[7:], *chosen]) == 0
+    assert "refitted" not in capsys.readouterr().err
+    assert list(WorldModel.from_pretrained(tmp_path / "run3b" / "model").cfg.ode_steps) == [1, 2, 3]

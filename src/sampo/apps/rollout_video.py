@@ -117,8 +117,10 @@ def rollout_video(checkpoint, data, out, cfg: RolloutVideoConfig | None = None,
         if ep.actions is None:
             raise ValueError(f"{store.root}: episode {cfg.episode} has no actions")
         true_acts = np.asarray(ep.actions, dtype=np.float32)
-        plan = true_acts[first:] if actions_file is None else read_actions(actions_file,
-                                                                           meta.action_dim)  # fmt: skip
+        if actions_file is None:
+            plan = true_acts[first:]
+        else:
+            plan = read_actions(actions_file, meta.action_dim)
         steps = len(plan) if cfg.steps is None else cfg.steps
         if not 1 <= steps <= len(plan):
             raise ValueError(f"--steps: must be in 1 .. {len(plan)} here, got {steps}")
@@ -175,8 +177,9 @@ def rollout_video(checkpoint, data, out, cfg: RolloutVideoConfig | None = None,
         "episode": cfg.episode,
         "start": cfg.start,
         "steps": steps,
-        "actions": "none (action-free model)" if free else (
-            "episode" if actions_file is None else str(actions_file)),
+        "actions": "none (action-free model)"
+        if free
+        else ("episode" if actions_file is None else str(actions_file)),
         "clipped_actions": clipped,
         "psnr": [round(x, 3) for x in db],
         "mean_psnr": float(np.mean(db)) if db else None,

@@ -237,9 +237,11 @@ class WorldModelConfig:
         n = self.num_scales
         for key in ("ode_steps", "flow_weights", "plan_weights"):
             value = list(getattr(self, key))
-            need(not value or len(value) == n, key, f"needs {n} entries (one per scale)")
+            need(not value or len(value) == n, key, f"needs {n} entries (one per scale of "
+                 f"scales {sides}; for a tokenizer of other scales set scales too)")  # fmt: skip
             need(all(v >= 0 for v in value), key, "entries must be >= 0")
-        need(len(self.ode_steps) == n, "ode_steps", f"needs {n} entries (one per scale)")
+        need(len(self.ode_steps) == n, "ode_steps", f"needs {n} entries (one per scale of "
+             f"scales {sides}; for a tokenizer of other scales set scales too)")  # fmt: skip
         need(all(k >= 1 for k in self.ode_steps), "ode_steps", "entries must be >= 1")
         need(self.roll_ode_steps >= 1, "roll_ode_steps", "must be >= 1")
         need(all(0 <= s < n for s in self.cf_scales), "cf_scales", f"indices must be in [0, {n})")

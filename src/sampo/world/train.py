@@ -17,6 +17,7 @@ tokenizer bundled. The configuration (sections, presets, overrides) is
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import asdict, replace
 from functools import partial
 from pathlib import Path
@@ -24,7 +25,6 @@ from typing import Any
 
 import torch
 
-from sampo.core.config import ConfigError
 from sampo.core.lock import locks_dir
 from sampo.core.outdir import check_run_dir
 from sampo.data.state import StateNormalizer
@@ -37,8 +37,8 @@ from sampo.engine.state import StepState, TrainResult
 from sampo.engine.trainer import Trainer
 from sampo.tokenizer.frames import check_store_fits
 from sampo.tokenizer.pyramid import build_pyramid
-from sampo.world.config import WorldModelConfig
 from sampo.world.finetune import init_record, load_init
+from sampo.world.fit_config import check_head_labels, fit_model_config, fit_per_scale
 from sampo.world.self_forcing import omega_weights, rollout_state
 from sampo.world.train_config import (  # noqa: F401  (re-exported: sampo.world.train's API)
     DataConfig,
@@ -66,41 +66,6 @@ def open_cache(cache_dir: str | Path | None, tokenizer, store):
     from sampo.tokenizer.cache import LatentCache
 
     return LatentCache.open(cache_dir, tokenizer=tokenizer, store=store)
-
-
-# the labels each task head of section III-F learns from: head flag -> episode array
-HEAD_LABELS = {"reward_head": "rewards", "success_head": "success", "proprio_dim": "state"}
-
-
-def check_head_labels(cfg: WorldModelConfig, store: EpisodeStore, split: str) -> None:
-    """A task head is trained only where its labels exist: refuse a head the training episodes
-    give no labels for (it would stay at its initialisation), and a state of another size."""
-    ids = store.episode_ids(split) if split in store.meta.splits else store.indices
-    first = store.episode(ids[0]) if ids else None
-    for key, array in HEAD_LABELS.items():
-        if getattr(cfg, key) and (first is None or getattr(first, array) is None):
-            raise ConfigError(
-                f"model.{key}: the {split!r} episodes of {store.root} have no {array!r} array to "
-                f"train this head on; switch it off"
-            )
-    if cfg.proprio_dim and first.state.shape[-1] != cfg.proprio_dim:
-        raise ConfigError(
-            f"model.proprio_dim: {cfg.proprio_dim}, but the stored state of {store.root} has "
-            f"{first.state.shape[-1]} dimensions"
-        )
-
-
-def fit_model_config(cfg: WorldModelConfig, tokenizer, store: EpisodeStore) -> WorldModelConfig:
-    """Take the latent geometry from the tokenizer and the action size from the dataset."""
-    meta = store.meta
-    conditioned = cfg.action_conditioned and not meta.action_free
-    upd = {"scales": list(tokenizer.scales), "latent_channels": int(tokenizer.latent_channels)}
-    upd["action_conditioned"] = conditioned
-    if conditioned:
-        upd["action_dim"] = meta.action_dim
-    if not meta.noop_action and cfg.lambda_noop > 0:
-        upd["lambda_noop"] = 0.0  # eq. 24: lambda_noop = 0 without reliable null segments
-    return replace(cfg, **upd)
 
 
 def window_latents(batch: dict[str, Any], tokenizer) -> torch.Tensor:
@@ -186,12 +151,19 @@ def train_world_model(
     tok = _load_tokenizer(tokenizer)
     check_store_fits(tok, store)
     latents = open_cache(cache, tok, store)
+    written_for = cfg.model.num_scales  # the config's scales, before the tokenizer's
     cfg = replace(cfg, model=fit_model_config(cfg.model, tok, store))
     cfg.validate()
     ro = cfg.rollout
-    omega_weights(1, ro, cfg.model.num_scales)  # checks omega_scale against the model's scales
+    n = cfg.model.num_scales
+    if n != written_for and len(ro.omega_scale) == written_for:
+        fitted = fit_per_scale(ro.omega_scale, n)
+        warnings.warn(f"rollout.omega_scale: {list(ro.omega_scale)} -> {fitted} for the "
+                      f"tokenizer's {n} scales (set it to choose)", stacklevel=2)  # fmt: skip
+        ro.omega_scale = fitted
+    omega_weights(1, ro, n)  # checks omega_scale against the model's scales
     if len(ro.omega_scale) == 1:
-        ro.omega_scale = list(ro.omega_scale) * cfg.model.num_scales
+        ro.omega_scale = list(ro.omega_scale) * n
     d = cfg.data
     check_head_labels(cfg.model, store, d.split)
     state_norm = StateNormalizer.from_store(store, d.split) if cfg.model.proprio_dim else None
