@@ -19,6 +19,7 @@ from sampo.world import WorldModel
 from sampo.world.finetune import init_record, load_init
 from sampo.world.persist import load_tokenizer
 from sampo.world.train import load_world_config, train_world_model
+from sampo.world.training_data import read_training_data
 from tests.helpers.tiny_world import TINY_MODEL, tiny_tokenizer, write_square_store
 
 TINY = [f"model.{o}" for o in TINY_MODEL] + [
@@ -65,6 +66,10 @@ def test_train_command_writes_a_loadable_model_with_its_tokenizer(world, capsys)
     model = WorldModel.from_pretrained(run / "model")
     assert load_tokenizer(run / "model").fingerprint() == tiny_tokenizer().fingerprint()
     assert model.cfg.action_dim == 2 and list(model.cfg.scales) == [1, 2, 4, 8]
+    record = read_training_data(run / "model")  # what it was trained on, for the env's actions
+    store = EpisodeStore.open(world / "data")
+    assert record.meta.action_low == store.meta.action_low and record.meta.episodes == []
+    assert record.store == str((world / "data").resolve())
     train = _log(run, "train")
     assert len(train) == 4 and all(r["flow"] > 0 for r in train)
     evals = _log(run, "eval")

@@ -75,6 +75,7 @@ def rollout_video(checkpoint, data, out, cfg: RolloutVideoConfig | None = None,
     from sampo.data.store import EpisodeStore
     from sampo.metrics.frames import psnr
     from sampo.tokenizer.frames import check_store_fits
+    from sampo.world.training_data import action_meta
 
     cfg = cfg or RolloutVideoConfig()
     store = EpisodeStore.open(data)
@@ -125,9 +126,11 @@ def rollout_video(checkpoint, data, out, cfg: RolloutVideoConfig | None = None,
         if not 1 <= steps <= len(plan):
             raise ValueError(f"--steps: must be in 1 .. {len(plan)} here, got {steps}")
         plan = plan[:steps]
-        lo, hi = np.asarray(meta.action_low, np.float32), np.asarray(meta.action_high, np.float32)
+        bounds = action_meta(model, meta, store.root / "meta.json")  # the model's training ones
+        lo = np.asarray(bounds.action_low, np.float32)
+        hi = np.asarray(bounds.action_high, np.float32)
         clipped = int(np.any((plan < lo) | (plan > hi), axis=1).sum())
-        norm = ActionNormalizer.from_meta(meta)
+        norm = ActionNormalizer.from_meta(bounds)
         plan = torch.from_numpy(norm.center(np.clip(plan, lo, hi)))[None]
         ctx_acts = torch.from_numpy(norm.center(true_acts[cfg.start : first]))[None]
     res = model.rollout(

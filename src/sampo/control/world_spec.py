@@ -15,7 +15,6 @@ convention of Gymnasium's ``ClipAction`` wrapper and of its continuous-control e
 from __future__ import annotations
 
 import warnings
-from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -23,6 +22,7 @@ import numpy as np
 import torch
 from gymnasium import spaces
 
+from sampo.control.loading import load_world  # noqa: F401  (re-exported)
 from sampo.control.reset_context import Context, check_reset_options, given_context
 from sampo.control.stepper import make_stepper
 from sampo.core.config import ConfigError
@@ -30,7 +30,9 @@ from sampo.data.actions import ActionNormalizer
 from sampo.data.meta import DatasetMeta
 from sampo.data.state import StateNormalizer
 from sampo.data.store import EpisodeStore
+from sampo.tokenizer.frames import check_frames_fit
 from sampo.world.config import DTYPES, SOLVERS
+from sampo.world.training_data import action_meta
 
 OBS_TYPES = ("pixels", "pixels_agent_pos")
 
@@ -67,28 +69,6 @@ class WorldEnvConfig:
                     f"env.{key}: must be one of {'|'.join(allowed)} (or None: the model's), "
                     f"got {value!r}"
                 )
-
-
-def load_world(checkpoint: str | Path, device: str = "cpu", inference: Sequence[str] = ()):
-    """``(model, tokenizer)`` of a saved world model: its directory (``world_model.json``) or a
-    ``sampo train`` run directory holding ``model/``. ``inference``: ``model.KEY=VALUE``
-    inference options set on the loaded model, as ``sampo eval`` takes them (e.g.
-    ``model.action_guidance=2``). Errors name the file and field."""
-    from sampo.control.pretrained import read_dataset_info
-    from sampo.world.persist import (
-        apply_inference_overrides,
-        load_pretrained,
-        load_tokenizer,
-        model_dir,
-    )
-
-    path = model_dir(checkpoint)
-    model = load_pretrained(path, device)
-    apply_inference_overrides(model, list(inference))
-    info = read_dataset_info(path)  # a shipped model's folder: its head's state statistics
-    if info is not None and len(info[1]):
-        model.proprio_stats = (info[1], info[2])
-    return model, load_tokenizer(path, device)
 
 
 class WorldSpec:
@@ -133,6 +113,8 @@ class WorldSpec:
                 f"data: the dataset has {meta.action_dim}-dimensional actions, the model "
                 f"model.action_dim={mcfg.action_dim}"
             )
+        where = self.store.root / "meta.json" if self.store is not None else "data"
+        check_frames_fit(tokenizer, meta.image_shape, where)  # before a reset could fail on it
         if tuple(tokenizer.scales) != tuple(mcfg.scales):
             raise ValueError(
                 f"tokenizer: scales {tuple(tokenizer.scales)} differ from the model's "
@@ -150,7 +132,9 @@ class WorldSpec:
                 "env.obs_type=pixels_agent_pos needs a proprioception head (model.proprio_dim > 0)"
             )
         self.model, self.tokenizer, self.starts = model, tokenizer, starts
-        self.normalizer = ActionNormalizer.from_meta(meta)
+        # the bounds and a_∅ of the model's training data, whichever store gives the contexts
+        self.actions = action_meta(model, meta, where)
+        self.normalizer = ActionNormalizer.from_meta(self.actions)
         self.stepper = make_stepper(
             model, tokenizer, list(cfg.ode_steps) or None, cfg.solver, cfg.dtype
         )
@@ -191,7 +175,7 @@ class WorldSpec:
 
     # ------------------------------------------------------------------ spaces
     def action_space(self) -> spaces.Box:
-        m = self.meta
+        m = self.actions
         low, high = np.asarray(m.action_low, np.float32), np.asarray(m.action_high, np.float32)
         return spaces.Box(low, high, dtype=np.float32)
 
@@ -217,8 +201,8 @@ class WorldSpec:
         if not np.isfinite(a).all():
             raise ValueError(f"{where}: holds NaN or inf ({a.tolist()})")
         lo, hi = (
-            np.asarray(self.meta.action_low, np.float32),
-            np.asarray(self.meta.action_high, np.float32),
+            np.asarray(self.actions.action_low, np.float32),
+            np.asarray(self.actions.action_high, np.float32),
         )
         clipped = np.clip(a, lo, hi)
         return clipped, bool(np.any(clipped != a))

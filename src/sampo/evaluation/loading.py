@@ -15,6 +15,7 @@ from sampo.tokenizer.autoencoder import Tokenizer
 from sampo.tokenizer.cache import LatentCache
 from sampo.world.persist import CONFIG_FILE, load_tokenizer
 from sampo.world.persist import model_dir as resolve_checkpoint
+from sampo.world.training_data import action_meta, read_training_data
 from sampo.world.world_model import WorldModel
 
 __all__ = ["CONFIG_FILE", "Loaded", "load", "model_summary", "resolve_checkpoint"]
@@ -82,6 +83,10 @@ def check_compatible(model, tokenizer, store: EpisodeStore, where: Path) -> None
                 f"{store.root / 'meta.json'}: field 'action_dim' is {meta.action_dim}, the model "
                 f"takes {cfg.action_dim}"
             )
+        trained = read_training_data(where) if Path(where).is_dir() else None
+        if trained is not None:  # a store normalising its actions otherwise than training did
+            model.training_meta = trained.meta
+            action_meta(model, meta, store.root / "meta.json", use_model=False)
 
 
 def model_summary(model) -> dict[str, Any]:

@@ -50,11 +50,20 @@ class FrameSource:
 def check_store_fits(tokenizer, store) -> None:
     """Refuse, before anything is written, a store whose frames the tokenizer cannot encode: its
     ``image_shape`` must be the tokenizer's ``image_size`` x ``image_size`` x 3."""
-    size = int(tokenizer.cfg.image_size)
-    shape = tuple(store.meta.image_shape)
+    check_frames_fit(tokenizer, store.meta.image_shape, store.root / "meta.json")
+
+
+def check_frames_fit(tokenizer, image_shape, where) -> None:
+    """:func:`check_store_fits` for the ``image_shape`` of a dataset's metadata read from
+    ``where`` (named in the error); a tokenizer that states no ``cfg.image_size`` passes."""
+    size = getattr(getattr(tokenizer, "cfg", None), "image_size", None)
+    if size is None:
+        return
+    size = int(size)
+    shape = tuple(int(x) for x in image_shape)
     if shape != (size, size, 3):
         raise ValueError(
-            f"{store.root / 'meta.json'}: field 'image_shape': frames are {shape}, but the "
+            f"{where}: field 'image_shape': frames are {shape}, but the "
             f"tokenizer (fingerprint {tokenizer.fingerprint()}) takes ({size}, {size}, 3); use a "
             "tokenizer trained on frames of this size"
         )

@@ -45,6 +45,7 @@ from sampo.world.train_config import (  # noqa: F401  (re-exported: sampo.world.
     WorldTrainConfig,
     load_world_config,
 )
+from sampo.world.training_data import write_training_data
 from sampo.world.world_model import WorldModel
 
 
@@ -208,12 +209,14 @@ def train_world_model(
         same_config=True,  # a resume under other settings is refused
     )
     result = trainer.fit()
-    save_final_model(trainer, result, out, WorldModel, cfg.model, tok)
+    save_final_model(trainer, result, out, WorldModel, cfg.model, tok, store, state_norm)
     return result
 
 
-def save_final_model(trainer: Trainer, result: TrainResult, out, model_cls, model_cfg, tok):
-    """Save a completed run's model in ``out/model`` (its tokenizer bundled): the final weights
+def save_final_model(trainer: Trainer, result: TrainResult, out, model_cls, model_cfg, tok,
+                     store=None, state_norm=None):  # fmt: skip
+    """Save a completed run's model in ``out/model`` (its tokenizer bundled, and with ``store``
+    the record of its training data, :mod:`sampo.world.training_data`): the final weights
     (EMA if on) as the checkpoint ``out/final`` holds them, loaded into a fresh ``model_cls``;
     also right when fit found the run finished and trained nothing, and whatever wrapped the
     model (DDP / FSDP). Only the main process writes."""
@@ -221,3 +224,5 @@ def save_final_model(trainer: Trainer, result: TrainResult, out, model_cls, mode
         final = model_cls(model_cfg)
         ckpt.load_weights(final, Path(out) / "final", ema=trainer.cfg.ema)
         final.save_pretrained(Path(out) / "model", tokenizer=tok)
+        if store is not None:
+            write_training_data(Path(out) / "model", store, state_norm)

@@ -247,5 +247,5 @@ def train_sampo(
         same_config=True,  # a resume under other settings is refused
     )
     result = trainer.fit()
-    save_final_model(trainer, result, out, SampoModel, cfg.model, tok)  # the codebook copy too
+    save_final_model(trainer, result, out, SampoModel, cfg.model, tok, store)  # codebook too
     return result
