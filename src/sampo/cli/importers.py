@@ -133,8 +133,13 @@ def cmd_import(args: argparse.Namespace) -> int:
         tolerance=args.tolerance,
         seed=args.seed,
     )
-    if args.protocol:  # a typo in the name fails before the import, not after it
-        get_protocol(FAMILY.get(args.protocol, args.protocol))
+    if args.protocol:  # a typo in the name, or a --resize it cannot take, fails before work
+        wanted = get_protocol(FAMILY.get(args.protocol, args.protocol))
+        if args.resize is not None and args.resize != wanted.resolution:
+            raise ValueError(
+                f"--resize {args.resize}: protocol {wanted.name} is defined at "
+                f"{wanted.resolution}x{wanted.resolution} (use --resize {wanted.resolution})"
+            )
     summary = import_dataset(args.format, args.src, args.out, opts, progress=not args.quiet)
     if summary.get("format") == "sampo-1x-tokens":
         print(
@@ -156,7 +161,10 @@ def cmd_import(args: argparse.Namespace) -> int:
         fit = protocol_fit(EpisodeStore.open(args.out), args.protocol)
         if not fit.ok:
             raise ValueError(
-                f"{args.out}: does not fit protocol {fit.protocol}: " + "; ".join(fit.problems)
+                f"{args.out}: does not fit protocol {fit.protocol}: "
+                + "; ".join(fit.problems)
+                + f" (the store is kept as imported: import again into another --out, or "
+                f"delete {args.out} first)"
             )
         print(
             f"protocol       {fit.protocol}: fits ({fit.clips} clips)"

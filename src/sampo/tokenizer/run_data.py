@@ -72,9 +72,12 @@ class RunData:
         size = cfg.model.image_size
         shape = tuple(self.train.image_shape)
         if shape != (size, size, 3):
+            h, w = shape[:2]
+            fix = (f"override model.image_size={h}" if h == w else "the tokenizer takes square "
+                   f"frames: import the data again with --resize N (sampo import ... --resize "
+                   f"{size}, a centre crop to N x N)")  # fmt: skip
             raise ConfigError(
-                f"{where}: frames are {shape} but tokenizer.model.image_size is {size}; "
-                f"frames must be square (override model.image_size=<side>)"
+                f"{where}: frames are {shape} but tokenizer.model.image_size is {size}; {fix}"
             )
 
 

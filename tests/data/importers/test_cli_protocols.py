@@ -77,6 +77,11 @@ def test_cli_errors_are_one_line(tmp_path):
         "does not fit protocol cityscapes-2-28: frames are 16x32, not square "
         "(import with --resize 128)" in err
     )
+    assert "import again into another --out, or delete" in err  # the store is there now
+    rc, _, err = run("import", "video", str(tmp_path / "leftImg8bit_sequence"), "--out",
+                     str(tmp_path / "d"), "--protocol", "cityscapes", "--resize", "64")  # fmt: skip
+    assert rc == 2 and "--resize 64: protocol cityscapes-2-28 is defined at 128x128" in err
+    assert not (tmp_path / "d").exists()  # refused before any work
 
 
 def test_protocol_fits_of_imported_stores(tmp_path):
