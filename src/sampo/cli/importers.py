@@ -80,7 +80,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--max-length",
         type=int,
         metavar="N",
-        help="cut episodes into pieces of N frames (default: uncut)",
+        help="cut episodes into pieces of N frames (1X, video; default: uncut)",
     )
     p.add_argument(
         "--tolerance",

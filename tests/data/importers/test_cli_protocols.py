@@ -8,6 +8,7 @@ import contextlib
 import io
 
 import numpy as np
+import pytest
 import torch
 
 from sampo.cli import main
@@ -143,3 +144,16 @@ def test_cli_export_then_import(tmp_path):
     a, b = EpisodeStore.open(tmp_path / "b"), EpisodeStore.open(tmp_path / "b2")
     for i in a.indices:
         np.testing.assert_array_equal(a.episode(i).actions, b.episode(i).actions)
+
+
+@pytest.mark.parametrize(
+    "fmt, flag",
+    [("lerobot", "--max-length"), ("lerobot", "--action-dim"), ("robonet", "--action-key"),
+     ("video", "--test-list"), ("bair", "--tolerance")],
+)  # fmt: skip
+def test_a_flag_the_format_does_not_read_is_refused(tmp_path, fmt, flag):
+    """Careless import report I7: --max-length with lerobot was recorded and ignored."""
+    value = {"--test-list": "t.txt", "--tolerance": "0.01", "--action-key": "foo"}.get(flag, "4")
+    rc, _, err = run("import", fmt, str(tmp_path), "--out", str(tmp_path / "o"), flag, value)
+    assert rc == 2 and f"{flag}: the {fmt} importer does not take it" in err
+    assert not (tmp_path / "o").exists()

@@ -24,9 +24,31 @@ FORMATS: dict[str, tuple[str, str, str]] = {
 }
 
 
+# options only some formats read: option -> (its flag, the formats that take it)
+FORMAT_ONLY: dict[str, tuple[str, tuple[str, ...]]] = {
+    "max_length": ("--max-length", ("1x", "video")),
+    "action_key": ("--action-key", ("rlds", "lerobot")),
+    "action_dim": ("--action-dim", ("robonet",)),
+    "test_list": ("--test-list", ("robonet",)),
+}
+
+
+def check_options(fmt: str, opts: ImportOptions) -> None:
+    """Refuse an option the format ``fmt`` would ignore (given, and not its default)."""
+    defaults = ImportOptions()
+    for key, (flag, formats) in FORMAT_ONLY.items():
+        if getattr(opts, key) != getattr(defaults, key) and fmt not in formats:
+            raise ValueError(
+                f"{flag}: the {fmt} importer does not take it (only {', '.join(formats)})"
+            )
+    if opts.tolerance != defaults.tolerance and fmt != "lerobot":
+        raise ValueError(f"--tolerance: the {fmt} importer does not take it (only lerobot)")
+
+
 def get_importer(fmt: str, src: str | Path, opts: ImportOptions) -> Importer:
     if fmt not in FORMATS:
         raise ValueError(f"unknown import format {fmt!r}; known: {', '.join(FORMATS)}")
+    check_options(fmt, opts)
     module, cls, _ = FORMATS[fmt]
     return getattr(importlib.import_module(f"sampo.data.importers.{module}"), cls)(src, opts)
 
