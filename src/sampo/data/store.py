@@ -59,6 +59,15 @@ class Episode:
         return int(self.frames.shape[0])
 
 
+# arrays a store keeps finite (the actions too, checked on every read): what the heads learn from
+FINITE = ("state", "rewards", "actions_raw")
+
+
+def first_bad_row(arr: np.ndarray) -> int:
+    """The first row of ``arr`` holding NaN or inf."""
+    return int(np.argwhere(~np.isfinite(np.asarray(arr, dtype=np.float64)))[0][0])
+
+
 def episode_name(index: int) -> str:
     return f"{index:06d}"
 
@@ -96,6 +105,9 @@ def write_episode(
     for name, arr in arrays.items():
         if arr is not None:
             payload[name] = np.asarray(arr)
+            if name in FINITE and not np.isfinite(payload[name]).all():
+                raise ValueError(f"episode {index}: {name!r} holds NaN or inf (row "
+                                 f"{first_bad_row(payload[name])})")  # fmt: skip
     ep_dir = root / "episodes"
     ep_dir.mkdir(parents=True, exist_ok=True)
     final = ep_dir / episode_name(index)
@@ -192,7 +204,8 @@ class EpisodeStore:
             raise ValueError(
                 f"{root / 'meta.json'}: dataset is incomplete "
                 f"({meta.num_episodes} episodes indexed); "
-                "rerun the command that built it (collect / import) to resume it"
+                "rerun the command that built it (collect / import) to resume it (where that "
+                "command fails on its source, fix the source or delete this directory)"
             )
         store = cls(root, meta, {})
         bad: dict[int, str] = {}
@@ -279,6 +292,8 @@ class EpisodeStore:
                 raise CorruptEpisodeError(f"{path}: dtype {arr.dtype}, the format says {dtype}")
             if name == "actions" and not np.isfinite(arr).all():  # refused at write, too
                 raise CorruptEpisodeError(f"{path}: holds NaN or inf")
+            if verify and name in FINITE and not np.isfinite(arr).all():
+                raise CorruptEpisodeError(f"{path}: holds NaN or inf (row {first_bad_row(arr)})")
             arrays[name] = arr
         frames = arrays.pop("frames")
         known = {k: arrays.pop(k) for k in EPISODE_ARRAYS[1:] if k in arrays}

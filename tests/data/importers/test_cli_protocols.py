@@ -157,3 +157,17 @@ def test_a_flag_the_format_does_not_read_is_refused(tmp_path, fmt, flag):
     rc, _, err = run("import", fmt, str(tmp_path), "--out", str(tmp_path / "o"), flag, value)
     assert rc == 2 and f"{flag}: the {fmt} importer does not take it" in err
     assert not (tmp_path / "o").exists()
+
+
+def test_a_nan_in_a_state_is_refused_when_written(tmp_path):
+    """Careless import report I9, I16: a NaN state passed the import (and training without a
+    proprioception head); the error names the field and the row."""
+    from sampo.data.store import write_episode
+
+    frames = np.zeros((4, 8, 8, 3), np.uint8)
+    state = np.zeros((4, 2), np.float32)
+    state[2, 1] = np.nan
+    with pytest.raises(ValueError, match=r"'state' holds NaN or inf \(row 2\)"):
+        write_episode(tmp_path / "s", 0, frames, np.zeros((3, 2), np.float32), state=state)
+    with pytest.raises(ValueError, match=r"'rewards' holds NaN or inf \(row 1\)"):
+        write_episode(tmp_path / "s", 0, frames, None, rewards=np.array([0, np.inf, 0.0]))

@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from sampo.data.meta import DatasetMeta, EpisodeRecord
-from sampo.data.store import write_episode
+from sampo.data.store import first_bad_row, write_episode
 
 if TYPE_CHECKING:
     from sampo.data.importers.base import EpisodeRef, ImportOptions, SourceEpisode
@@ -52,7 +52,8 @@ def write_source_episode(
                 f"({T - 1} or {T}, {meta.action_dim}) for {T} frames"
             )
         if not np.isfinite(raw).all():
-            raise ValueError(f"{ref.where}: field 'action' holds NaN or inf")
+            raise ValueError(f"{ref.where}: field 'action' holds NaN or inf (row "
+                             f"{first_bad_row(raw)})")  # fmt: skip
         raw = raw[: T - 1]
         actions = raw
         if opts.relative_to:
@@ -65,6 +66,9 @@ def write_source_episode(
         st = np.asarray(st)
         if st.shape[0] != T:
             raise ValueError(f"{ref.where}: field {key!r} has {st.shape[0]} rows for {T} frames")
+        if st.dtype.kind == "f" and not np.isfinite(st).all():
+            raise ValueError(f"{ref.where}: field {key!r} holds NaN or inf (row "
+                             f"{first_bad_row(st)})")  # fmt: skip
     if ep.states:
         main = opts.relative_to or next(iter(ep.states))
         arrays["state"] = np.asarray(ep.states[main], dtype=np.float32)
