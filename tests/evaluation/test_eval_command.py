@@ -98,6 +98,8 @@ def test_metrics_json_holds_every_metric_as_a_number(report):
     share = c["noop_exact_zero_steps"] / c["noop_near_null_steps"]
     assert m["noop_exact_zero_share"] == pytest.approx(share)
     assert f"{c['noop_exact_zero_steps']} of {c['noop_near_null_steps']}" in m["notes"]["noop_res"]
+    # cf_clips=8: a metric from this few pairs says so (careless import report I12)
+    assert "pair(s) only" in m["notes"]["cf_acc"] and c["cf_pairs"] <= 8
     # the control path is open: actions change the velocity at every scale
     assert len(m["action_energy_per_scale"]) == 4 and min(m["action_energy_per_scale"]) > 0
     assert len(m["aa_cos_per_scale"]) == 4 and len(m["drift_curve"]) == 8
@@ -176,6 +178,7 @@ def test_metrics_that_cannot_be_computed_are_null_with_a_reason(world, tmp_path)
     assert m["cf_acc"] is None and "action-free" in m["notes"]["cf_acc"]
     assert m["noop_res"] is None and "action-free" in m["notes"]["noop_res"]
     assert isinstance(m["aa_cos"], float) and isinstance(m["drift_100"], float)
+    assert "action-free" in m["notes"]["aa_cos"]  # motion only: no action's effect (report I11)
     # v^s of an action-free model does not take an action: E_s = 0 by construction
     assert (
         m["action_energy_per_scale"] == [0.0] * 4 and "action-free" in m["notes"]["action_energy"]

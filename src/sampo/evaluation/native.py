@@ -25,6 +25,9 @@ from sampo.evaluation.probes import (
 from sampo.metrics.gain import action_gain
 from sampo.metrics.world import action_alignment, counterfactual_accuracy
 
+# fewer counterfactual pairs or motion steps than this: the metric is noted as a noisy estimate
+FEW = 20
+
 
 @dataclass
 class NativeMetrics:
@@ -101,6 +104,9 @@ def _counterfactual(
         out.cf_acc = counterfactual_accuracy(d_pos[valid], d_neg[valid])
         if out.cf_acc is None:
             ctx.note("cf_acc", "no counterfactual pair with distinct actions")
+        elif int(valid.sum()) < FEW:
+            n = int(valid.sum())
+            ctx.note("cf_acc", f"from {n} pair(s) only: one pair moves it by {100 / n:.0f} points")
     else:
         ctx.note("cf_acc", "the model is action-free: there is no action to replace")
         for j, b in ctx.batches(anchors):
@@ -126,7 +132,14 @@ def _alignment_and_gain(
     if al.mean is None:
         for k in ("aa_cos", "action_gain"):
             ctx.note(k, f"no step with true pooled motion > {p.aa_min_motion}")
-    elif 0 in al.per_scale_pairs:
+        return
+    for k in ("aa_cos", "action_gain"):
+        if not model.cfg.action_conditioned:
+            ctx.note(k, "the model is action-free: how its predicted motion follows the true "
+                     "motion from the context alone, not an action's effect")  # fmt: skip
+        elif al.pairs < FEW:
+            ctx.note(k, f"from {al.pairs} step(s) only: a noisy estimate")
+    if 0 in al.per_scale_pairs:
         empty = [s for s, n in enumerate(al.per_scale_pairs) if n == 0]
         for k in ("aa_cos_per_scale", "action_gain_per_scale"):
             ctx.note(
