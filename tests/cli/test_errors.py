@@ -321,3 +321,11 @@ def test_required_directories_are_required_in_the_usage_too(capsys, argv, missin
     assert f"the following arguments are required: {missing}" in err.splitlines()[-1]
     usage = err.split("error:")[0]
     assert "--out DIR" in usage and "[--out DIR]" not in usage
+
+
+def test_an_action_dim_override_the_data_contradicts_is_refused(capsys, world, tmp_path):
+    """Careless import report I13: the data's size silently replaced model.action_dim=2."""
+    line = one_error(capsys, "train", "--data", world["square"], "--tokenizer", world["tok"],
+                     "--out", tmp_path / "r", *WORLD_RUN, "model.action_dim=5")  # fmt: skip
+    assert "model.action_dim=5:" in line and "2-dimensional actions" in line
+    assert not (tmp_path / "r").exists()

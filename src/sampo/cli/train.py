@@ -72,6 +72,16 @@ def cmd_train(args: argparse.Namespace) -> int:
     cfg = load_world_config(args.preset, args.overrides)
     if args.quiet:
         cfg.train.progress = False
+    if any(o.split("=", 1)[0] == "model.action_dim" for o in args.overrides):
+        from sampo.data.store import read_meta
+
+        meta = read_meta(args.data)  # the size comes from the data; a different one is a slip
+        if not meta.action_free and meta.action_dim != cfg.model.action_dim:
+            raise ValueError(
+                f"model.action_dim={cfg.model.action_dim}: {args.data} has "
+                f"{meta.action_dim}-dimensional actions, and sampo train takes the size from the "
+                "data (leave the override out)"
+            )
     init = None
     if args.init:
         from sampo.control.pretrained import CARD_FILE, load_shipped, resolve_checkpoint
