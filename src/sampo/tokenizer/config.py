@@ -45,39 +45,42 @@ class TokenizerConfig:
     def validate(self) -> None:
         d = self.downsample
         if d < 2 or d & (d - 1):
-            raise ConfigError(f"tokenizer.downsample: must be a power of two >= 2, got {d}")
+            raise ConfigError(f"model.downsample: must be a power of two >= 2, got {d}")
         if self.image_size <= 0 or self.image_size % d:
             raise ConfigError(
-                f"tokenizer.image_size: {self.image_size} must be a positive multiple of "
-                f"downsample {d}"
+                f"model.image_size: {self.image_size} must be a positive multiple of downsample {d}"
             )
         levels = d.bit_length() - 1
         for name in ("channels", "enc_blocks", "dec_blocks"):
             value = getattr(self, name)
             if len(value) != levels:
                 raise ConfigError(
-                    f"tokenizer.{name}: needs one entry per resolution level "
-                    f"(log2(downsample) = {levels}), got {list(value)}"
+                    f"model.{name}: needs one entry per resolution level "
+                    f"(log2(downsample) = {levels}), got {list(value)}; e.g. "
+                    f"{(list(value) + [list(value)[-1]] * levels)[:levels] if len(value) else '?'}"
                 )
         if any(c <= 0 for c in self.channels):
-            raise ConfigError(f"tokenizer.channels: must be positive, got {list(self.channels)}")
+            raise ConfigError(f"model.channels: must be positive, got {list(self.channels)}")
         if any(b < 0 for b in (*self.enc_blocks, *self.dec_blocks)):
-            raise ConfigError("tokenizer.enc_blocks / dec_blocks: must be >= 0")
+            raise ConfigError("model.enc_blocks / dec_blocks: must be >= 0")
         if self.norm_groups < 0 or (
             self.norm_groups and any(c % self.norm_groups for c in self.channels)
         ):
             raise ConfigError(
-                f"tokenizer.norm_groups: {self.norm_groups} must divide every width in "
+                f"model.norm_groups: {self.norm_groups} must divide every width in "
                 f"channels {list(self.channels)}"
             )
         if self.latent_channels <= 0 or self.head_channels < 0:
-            raise ConfigError("tokenizer.latent_channels must be > 0 and head_channels >= 0")
+            raise ConfigError("model.latent_channels must be > 0 and head_channels >= 0")
         if self.kl_weight < 0:
-            raise ConfigError(f"tokenizer.kl_weight: must be >= 0, got {self.kl_weight}")
+            raise ConfigError(f"model.kl_weight: must be >= 0, got {self.kl_weight}")
         try:
             check_scales(self.scales, base_size=self.latent_size)
         except ValueError as exc:
-            raise ConfigError(f"tokenizer.scales: {exc}") from None
+            side = self.latent_size
+            doubling = [2**k for k in range(side.bit_length()) if 2**k <= side]
+            hint = f" (e.g. {doubling})" if doubling[-1] == side else ""
+            raise ConfigError(f"model.scales: {exc}{hint}") from None
 
 
 def default_train() -> TrainConfig:
@@ -127,11 +130,11 @@ class TokenizerTrainConfig:
         self.train.validate()
         for name in ("l1_weight", "mse_weight", "edge_weight", "foreground_weight", "lpips_weight"):
             if getattr(self, name) < 0:
-                raise ConfigError(f"tokenizer.{name}: must be >= 0")
+                raise ConfigError(f"{name}: must be >= 0")
         if self.l1_weight == 0 and self.mse_weight == 0:
-            raise ConfigError("tokenizer.l1_weight and mse_weight cannot both be 0")
+            raise ConfigError("l1_weight and mse_weight cannot both be 0")
         if self.eval_frames <= 0 or self.stats_frames <= 0:
-            raise ConfigError("tokenizer.eval_frames and stats_frames must be positive")
+            raise ConfigError("eval_frames and stats_frames must be positive")
 
 
 # Keys of the tokenizer section before it nested the engine's TrainConfig, and where they went.
