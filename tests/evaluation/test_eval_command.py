@@ -189,6 +189,14 @@ def test_metrics_that_cannot_be_computed_are_null_with_a_reason(world, tmp_path)
     assert "null" in stdout and "action-free" in stdout
     assert (out / "drift.png").exists()
     assert not (out / "counterfactual.png").exists() and not (out / "rollout_strip.png").exists()
+    # again into the same --out without figures: the earlier ones go, and the report says so
+    rc, _, stderr = _run(
+        str(ckpt), "--data", str(world["data"]), "--protocol", "pusht-fast", "--out", str(out),
+        "--no-perceptual", "--no-figures", "--quiet", "cf_clips=4", "drift_horizon=4",
+    )  # fmt: skip
+    assert rc == 0, stderr
+    assert not (out / "drift.png").exists()
+    assert "drift.png" in json.loads((out / "metrics.json").read_text())["notes"]["figures"]
 
 
 def test_short_clips_give_no_fvd_and_passive_models_a_noop_residual(world, tmp_path):

@@ -96,6 +96,11 @@ def run_seed(
     return m
 
 
+# the figures and videos an evaluation may write into its --out
+FIGURE_FILES = ("drift.png", "action_energy.png", "rollout_strip.png", "counterfactual.png",
+                "rollout_grid.mp4", "rollout_grid.gif")  # fmt: skip
+
+
 @locks_dir("out", "sampo eval", check=check_report_dir)
 def evaluate(
     checkpoint: str | Path,
@@ -157,6 +162,12 @@ def evaluate(
             counterfactual_branches(ctx, seeds[0])
         files = write_figures(ctx, per_seed, Path(out))
         timing["figures"] = time.time() - t0
+    if out is not None:
+        stale = [f for f in FIGURE_FILES if f not in files and (Path(out) / f).exists()]
+        for f in stale:  # an earlier evaluation's figures would read as this one's
+            (Path(out) / f).unlink()
+        if stale:
+            ctx.note("figures", f"removed an earlier evaluation's {', '.join(stale)} from {out}")
     timing["total"] = time.time() - start
     metrics = build_metrics(
         per_seed,
