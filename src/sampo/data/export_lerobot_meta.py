@@ -152,11 +152,16 @@ def write_export_meta(
             },
         },
     }
+    source = (m.info or {}).get("source") or {}  # what an import recorded of its source
     if states:
+        main = (m.info or {}).get("import", {}).get("relative_to")
+        names = source.get("state_names") or {}
+        names = names.get(main) if main in names else next(iter(names.values()), None)
+        dim = int(states[0].shape[1])
         features["observation.state"] = {
             "dtype": "float32",
-            "shape": [int(states[0].shape[1])],
-            "names": None,
+            "shape": [dim],
+            "names": names if isinstance(names, list) and len(names) == dim else None,
             "fps": fps,
         }
         stats["observation.state"] = _stats(np.concatenate(states))
@@ -180,7 +185,7 @@ def write_export_meta(
         features[key] = {"dtype": dtype, "shape": [1], "names": None, "fps": fps}
     info = {
         "codebase_version": "v3.0",
-        "robot_type": opts.robot_type,
+        "robot_type": opts.robot_type or source.get("robot_type"),
         "total_episodes": len(episodes),
         "total_frames": frames,
         "total_tasks": len(tasks),

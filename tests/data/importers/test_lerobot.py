@@ -210,6 +210,12 @@ def test_lerobot_import_relative_to_state(tmp_path, version):
         np.testing.assert_array_equal(ep.state, pos)
     if version == "v3.0":
         assert store.episode_ids("test") == [3] and store.episode(1).instruction == "task 1"
+    # the export keeps the robot type and the state names (careless import report I17)
+    export_lerobot(tmp_path / "out", tmp_path / "lr", ExportOptions(vcodec="libx264"),
+                   progress=False)  # fmt: skip
+    info = json.loads((tmp_path / "lr" / "meta" / "info.json").read_text())
+    assert info["robot_type"] == "2d pointer"
+    assert info["features"]["observation.state"]["names"] == ["x", "y"]
 
 
 def test_lerobot_bad_input(tmp_path):

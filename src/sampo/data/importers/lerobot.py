@@ -112,14 +112,8 @@ class LeRobotImporter(Importer):
             self.action_key, adim, names = None, 0, []
         else:
             self.action_key = akey
-            f = self.features[akey]
-            adim = int(np.prod(f.get("shape", [1])))
-            names = f.get("names")
-            if isinstance(names, dict):  # {"motors": [...]} in some datasets
-                names = next(iter(names.values()), None)
-            names = (
-                [str(n) for n in names] if isinstance(names, list) and len(names) == adim else []
-            )
+            adim = int(np.prod(self.features[akey].get("shape", [1])))
+            names = self._names(akey) or []
         self.state_keys = [
             k
             for k, f in self.features.items()
@@ -143,8 +137,18 @@ class LeRobotImporter(Importer):
                 "codebase_version": self.version,
                 "robot_type": self.meta.get("robot_type"),
                 "action_key": self.action_key,
+                "state_names": {k: self._names(k) for k in self.state_keys},
             },
         )
+
+    def _names(self, key: str) -> list[str] | None:
+        """The per-dimension names ``info.json`` gives feature ``key`` (None without them)."""
+        f = self.features[key]
+        names = f.get("names")
+        if isinstance(names, dict):  # {"motors": [...]} in some datasets
+            names = next(iter(names.values()), None)
+        dim = int(np.prod(f.get("shape", [1])))
+        return [str(n) for n in names] if isinstance(names, list) and len(names) == dim else None
 
     def _recorded_noop(self, adim: int) -> tuple[list[float] | None, str | None]:
         """a_∅ and its provenance as ``sampo export lerobot`` records them (info.json ``sampo``;
