@@ -174,3 +174,21 @@ def test_1x_tokens_v11(tmp_path):
         match=r"segment_ids.bin: 76 bytes, metadata.json field 'num_images' says 20 frames",
     ):
         import_dataset("1x", root, tmp_path / "o2", progress=False)
+
+
+def test_frame_rates_the_store_cannot_keep_are_warned_about(tmp_path, monkeypatch):
+    """Careless import report I8, I20: clips of 10 and 30 fps became one 10 fps store, and --fps
+    replaced a recorded rate, silently; the source label names its kinds."""
+    import tests.data.importers.test_lerobot as lr
+
+    rng = np.random.default_rng(2)
+    encode_mp4(tmp_path / "mixed" / "a.mp4", smooth_frames(rng, 6, 32, 32))
+    monkeypatch.setattr(lr, "FPS", 30)
+    encode_mp4(tmp_path / "mixed" / "b.mp4", smooth_frames(rng, 6, 32, 32))
+    with pytest.warns(UserWarning, match="frame rates 10, 30"):
+        import_dataset("video", tmp_path / "mixed", tmp_path / "o", progress=False)
+    assert EpisodeStore.open(tmp_path / "o").meta.source == "video folder (2 videos)"
+    with pytest.warns(UserWarning, match="--fps 5: the source records 10 fps"):
+        import_dataset("video", tmp_path / "mixed" / "a.mp4", tmp_path / "o2",
+                       ImportOptions(fps=5), progress=False)  # fmt: skip
+    assert EpisodeStore.open(tmp_path / "o2").meta.fps == 5

@@ -21,6 +21,7 @@ import itertools
 import json
 import math
 import time
+import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -95,6 +96,7 @@ class SourceInfo:
     cameras: list[str] = field(default_factory=list)
     camera: str | None = None  # the view imported
     info: dict[str, Any] = field(default_factory=dict)  # format-specific facts for meta.info
+    fps_recorded: bool = False  # the source itself records ``fps`` (not the format's usual rate)
     # a_∅ the source records with its provenance ("explicit" | "estimated"): sampo's own LeRobot
     # export; used unless --noop or --relative-to say otherwise
     noop: list[float] | None = None
@@ -239,6 +241,9 @@ def run_import(importer: Importer, out: str | Path, progress: bool = True) -> di
 
 def _base_meta(importer: Importer, s: SourceInfo, settings: dict[str, Any]) -> DatasetMeta:
     opts = importer.opts
+    if opts.fps and s.fps_recorded and abs(opts.fps - s.fps) > 1e-6:
+        warnings.warn(f"--fps {opts.fps:g}: the source records {s.fps:g} fps; the store takes "
+                      f"{opts.fps:g} (frames are not resampled)", stacklevel=2)  # fmt: skip
     a = s.action_dim
     info = {
         "import": settings,

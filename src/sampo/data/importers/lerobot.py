@@ -128,6 +128,7 @@ class LeRobotImporter(Importer):
             action_bounds=self._recorded_bounds(adim),
             source=f"LeRobotDataset {self.version} ({self.meta.get('robot_type') or 'robot'})",
             fps=float(self.meta["fps"]),
+            fps_recorded=True,
             action_dim=adim,
             action_names=names,
             state_dims={k: int(self.features[k]["shape"][0]) for k in self.state_keys},

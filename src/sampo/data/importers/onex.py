@@ -148,6 +148,7 @@ class OneXImporter(Importer):
         return SourceInfo(
             source=f"1X world model {self.variant}",
             fps=float(self.meta.get("hz", 30)),
+            fps_recorded="hz" in self.meta,
             action_dim=25,
             action_names=[f"next_{n}" for n in STATE_NAMES],
             state_dims={"state": 25},

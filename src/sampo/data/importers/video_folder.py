@@ -18,6 +18,7 @@ video's, else ``--fps`` (default 17, Cityscapes' rate).
 from __future__ import annotations
 
 import re
+import warnings
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -59,6 +60,18 @@ def _split_of(rel: Path) -> str | None:
     return next((p for p in rel.parts[:-1] if p in ("train", "val", "test")), None)
 
 
+def _frame_rate(path: Path) -> float | None:
+    """The average frame rate a video file's header records (None without one)."""
+    import av
+
+    try:
+        with av.open(str(path)) as c:
+            rate = c.streams.video[0].average_rate if c.streams.video else None
+    except (av.error.FFmpegError, OSError) as exc:
+        raise ValueError(f"{path}: not a readable video ({exc})") from None
+    return float(rate) if rate else None
+
+
 class VideoFolderImporter(Importer):
     name = "video"
 
@@ -78,19 +91,19 @@ class VideoFolderImporter(Importer):
         videos, seqs = self._scan()
         if not videos and not seqs:
             raise FileNotFoundError(f"{self.src}: no video files or image sequences found")
-        fps = self.opts.fps
-        if fps is None and videos:
-            import av
-
-            try:
-                with av.open(str(videos[0])) as c:
-                    rate = c.streams.video[0].average_rate if c.streams.video else None
-                    fps = float(rate) if rate else None
-            except (av.error.FFmpegError, OSError) as exc:
-                raise ValueError(f"{videos[0]}: not a readable video ({exc})") from None
+        rates = sorted({r for r in map(_frame_rate, videos) if r})  # every video's header
+        if len(rates) > 1:
+            warnings.warn(
+                f"{self.src}: the videos have frame rates {', '.join(f'{r:g}' for r in rates)}; "
+                f"the store records one ({self.opts.fps or rates[0]:g} fps): import clips of "
+                "one rate together", stacklevel=2,
+            )  # fmt: skip
+        kinds = [f"{n} {what}" for n, what in ((len(videos), "videos"),
+                 (len(seqs), "image sequences")) if n]  # fmt: skip
         return SourceInfo(
-            source="video folder" + (" (image sequences)" if seqs else ""),
-            fps=float(fps or 17.0),
+            source=f"video folder ({', '.join(kinds)})",
+            fps=float(rates[0] if rates else 17.0),
+            fps_recorded=bool(rates),
             action_dim=0,
             info={"videos": len(videos), "image_sequences": len(seqs), "action_free": True},
         )
