@@ -287,3 +287,15 @@ def test_bad_batch_size_is_refused(world, tmp_path):
     rc, _, err = _run(str(world["ckpt"]), "--data", str(world["data"]), "--out", str(tmp_path),
                       "--batch-size", "0")  # fmt: skip
     assert rc == 2 and "--batch-size" in err
+
+
+def test_the_default_protocol_follows_the_data(world, tmp_path):
+    """Careless import report I10: a robot-arm store was evaluated and labelled as PushT."""
+    from sampo.cli.eval import default_protocol
+    from sampo.data.pusht import CollectConfig, collect_pusht
+    from sampo.evaluation.protocols import get_protocol
+
+    assert default_protocol(world["data"]) == "generic"  # the tests' square world
+    collect_pusht(tmp_path / "pusht", CollectConfig(episodes=2, steps=3, workers=0), progress=False)
+    assert default_protocol(tmp_path / "pusht") == "pusht"
+    assert "any store" in get_protocol("generic").note

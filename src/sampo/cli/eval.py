@@ -36,7 +36,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--data", metavar="DIR", required=True, help="episode store to evaluate on")
     p.add_argument("--out", metavar="DIR", required=True, help="report directory to write")
     p.add_argument(
-        "--protocol", default="pusht", metavar="NAME", help="evaluation protocol (default: pusht)"
+        "--protocol",
+        default=None,
+        metavar="NAME",
+        help="evaluation protocol (default: pusht for PushT data, else generic)",
     )
     p.add_argument(
         "--seeds",
@@ -82,6 +85,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=cmd_eval)
 
 
+def default_protocol(data) -> str:
+    """``pusht`` for a PushT store, else ``generic`` (the same numbers, no PushT label)."""
+    from sampo.data.store import read_meta
+    from sampo.evaluation.gains import is_pusht
+
+    return "pusht" if is_pusht(read_meta(data)) else "generic"
+
+
 def cmd_eval(args: argparse.Namespace) -> int:
     from sampo.control.pretrained import PREFIX as PRETRAINED_PREFIX
     from sampo.control.pretrained import resolve_checkpoint
@@ -112,10 +123,11 @@ def cmd_eval(args: argparse.Namespace) -> int:
     )
     if str(args.checkpoint).startswith(PRETRAINED_PREFIX):  # a shipped model, as elsewhere
         args.checkpoint = str(resolve_checkpoint(args.checkpoint))
+    protocol = args.protocol or default_protocol(args.data)
     m = evaluate(
         args.checkpoint,
         args.data,
-        args.protocol,
+        protocol,
         args.out,
         seeds=args.seeds,
         overrides=args.overrides,

@@ -136,7 +136,7 @@ def evaluate(
         ctx.note("latents", n)
     if applied:
         ctx.note("model", "inference options set for this evaluation: " + " ".join(applied))
-    if proto.resolution != store.meta.image_shape[0]:
+    if proto.resolution and proto.resolution != store.meta.image_shape[0]:
         ctx.note(
             "resolution",
             f"protocol {proto.name} is defined at {proto.resolution} px, the "

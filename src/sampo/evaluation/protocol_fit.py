@@ -39,8 +39,9 @@ def protocol_fit(store: EpisodeStore, protocol: str | Protocol) -> Fit:
     m = store.meta
     h, w = m.image_shape[:2]
     if h != w:
-        fit.problems.append(f"frames are {h}x{w}, not square (import with --resize {p.resolution})")
-    elif h != p.resolution:
+        size = p.resolution or 64
+        fit.problems.append(f"frames are {h}x{w}, not square (import with --resize {size})")
+    elif p.resolution and h != p.resolution:
         fit.problems.append(
             f"frames are {h}x{w}, protocol {p.name} is defined at {p.resolution}x{p.resolution} "
             f"(import with --resize {p.resolution})"

@@ -56,7 +56,7 @@ class Protocol:
     samples: int = 1
     reduce: str = "mean"  # mean | best (per clip, over samples)
     fvd_include_context: bool = True
-    resolution: int = 64
+    resolution: int = 64  # 0: any frame size (the generic protocol)
     split: str = "test"
     drift_horizon: int = 100  # steps of the self-conditioned rollout of Drift_100
     drift_videos: int = 8
@@ -114,7 +114,7 @@ class Protocol:
             self.lpips_net in ("alex", "vgg"),
             f"lpips_net must be alex|vgg, got {self.lpips_net!r}",
         )
-        need(self.resolution >= 1, "resolution must be >= 1")
+        need(self.resolution >= 0, "resolution must be >= 0 (0: any frame size)")
         need(self.seeds is None or len(self.seeds) >= 1, "seeds must be null or non-empty")
 
 
@@ -201,6 +201,18 @@ PROTOCOLS: dict[str, Protocol] = {
             # 256 about 2.2; one-step rollouts are cheap at 64x64
             cf_clips=256,
             note="PushT 64x64 held-out test episodes (sampo's built-in default)",
+        ),
+        Protocol(
+            name="generic",
+            context=2,
+            horizon=14,
+            num_videos=64,
+            samples=4,
+            reduce="mean",
+            cf_clips=256,
+            resolution=0,
+            note="held-out test episodes of any store, at its own frame size (sampo's default "
+            "for data that is not PushT; the PushT protocol's numbers)",
         ),
     ]
 }
