@@ -278,7 +278,8 @@ def test_eval_never_replaces_a_training_runs_files(capsys, world, runs, tmp_path
     for out in (runs["world"] / "eval", runs["world"] / "eval", tmp_path / "report"):
         code, _, err = run(capsys, "eval", runs["world"], *ev, "--out", out)
         assert code == 0, err
-        assert json.loads((out / "metrics.json").read_text())["protocol"]["name"] == "pusht"
+        # the default protocol of a store that is not PushT (the square world)
+        assert json.loads((out / "metrics.json").read_text())["protocol"]["name"] == "generic"
     # a metrics.json that is not a report is not replaced, whatever else the directory holds
     other = tmp_path / "other"
     other.mkdir()

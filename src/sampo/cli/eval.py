@@ -90,7 +90,11 @@ def default_protocol(data) -> str:
     from sampo.data.store import read_meta
     from sampo.evaluation.gains import is_pusht
 
-    return "pusht" if is_pusht(read_meta(data)) else "generic"
+    try:
+        meta = read_meta(data)
+    except (OSError, ValueError):  # the evaluation itself names what is wrong with the inputs
+        return "pusht"
+    return "pusht" if is_pusht(meta) else "generic"
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
