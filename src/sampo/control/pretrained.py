@@ -26,6 +26,7 @@ import numpy as np
 
 from sampo.core.io import read_json, state_fingerprint
 from sampo.data.meta import DatasetMeta
+from sampo.world.training_data import read_data_record
 
 SHIPPED_ROOT = Path(__file__).resolve().parents[1] / "pretrained_models"
 DEFAULT = "pusht"
@@ -99,18 +100,7 @@ def read_dataset_info(directory: str | Path) -> tuple[DatasetMeta, np.ndarray, n
     path = Path(directory) / DATASET_FILE
     if not path.exists():
         return None
-    d = read_json(path, "shipped dataset metadata")
-    if not isinstance(d, dict) or not isinstance(d.get("meta"), dict):
-        raise ValueError(f"{path}: missing field 'meta'")
-    meta = DatasetMeta.from_json(d["meta"], where=path)
-    norm = d.get("state_norm") or {}
-    try:
-        mean = np.asarray(norm.get("mean", []), dtype=np.float32).reshape(-1)
-        std = np.asarray(norm.get("std", []), dtype=np.float32).reshape(-1)
-    except (TypeError, ValueError):
-        raise ValueError(f"{path}: field 'state_norm' must hold lists of numbers") from None
-    if mean.shape != std.shape or not (np.isfinite(mean).all() and (std > 0).all()):
-        raise ValueError(f"{path}: field 'state_norm': need finite mean and std > 0 of one size")
+    meta, mean, std, _ = read_data_record(path, "shipped dataset metadata")
     return meta, mean, std
 
 

@@ -202,20 +202,17 @@ PROTOCOLS: dict[str, Protocol] = {
             cf_clips=256,
             note="PushT 64x64 held-out test episodes (sampo's built-in default)",
         ),
-        Protocol(
-            name="generic",
-            context=2,
-            horizon=14,
-            num_videos=64,
-            samples=4,
-            reduce="mean",
-            cf_clips=256,
-            resolution=0,
-            note="held-out test episodes of any store, at its own frame size (sampo's default "
-            "for data that is not PushT; the PushT protocol's numbers)",
-        ),
     ]
 }
+
+# the PushT protocol's numbers for any store, at its own frame size (sampo eval's default there)
+PROTOCOLS["generic"] = replace(
+    PROTOCOLS["pusht"],
+    name="generic",
+    resolution=0,
+    note="held-out test episodes of any store, at its own frame size (sampo's default for data "
+    "that is not PushT; the PushT protocol's numbers)",
+)
 
 
 def fast_variant(p: Protocol) -> Protocol:

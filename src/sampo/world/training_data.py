@@ -51,10 +51,25 @@ def read_training_data(directory) -> TrainingData | None:
     path = Path(directory) / FILE
     if not path.is_file():
         return None
-    d = read_json(path, "training-data record")
+    meta, mean, std, d = read_data_record(path, "training-data record")
+    return TrainingData(meta, mean, std, str(d.get("store", "")))
+
+
+def read_data_record(path, what: str) -> tuple[DatasetMeta, np.ndarray, np.ndarray, dict]:
+    """``(meta, state_mean, state_std, the whole record)`` of a JSON record holding ``meta``
+    (a store's metadata) and ``state_norm``: this module's file, a shipped model's
+    ``dataset.json``. Errors name the file and field."""
+    d = read_json(path, what)
     if not isinstance(d, dict) or not isinstance(d.get("meta"), dict):
         raise ValueError(f"{path}: missing field 'meta'")
     meta = DatasetMeta.from_json(d["meta"], where=path)
+    mean, std = read_state_norm(d, path)
+    return meta, mean, std, d
+
+
+def read_state_norm(d: dict, path) -> tuple[np.ndarray, np.ndarray]:
+    """``(mean, std)`` of field ``state_norm`` of the record ``d`` read from ``path`` (empty
+    arrays where it has none), checked: finite, std > 0, of one size."""
     norm = d.get("state_norm") or {}
     try:
         mean = np.asarray(norm.get("mean", []), dtype=np.float32).reshape(-1)
@@ -63,7 +78,7 @@ def read_training_data(directory) -> TrainingData | None:
         raise ValueError(f"{path}: field 'state_norm' must hold lists of numbers") from None
     if mean.shape != std.shape or not (np.isfinite(mean).all() and (std > 0).all()):
         raise ValueError(f"{path}: field 'state_norm': need finite mean and std > 0 of one size")
-    return TrainingData(meta, mean, std, str(d.get("store", "")))
+    return mean, std
 
 
 def _normalisation(meta: DatasetMeta) -> tuple:
