@@ -59,3 +59,22 @@ def test_a_store_of_another_frame_size_is_refused_at_construction(saved):
     big = dataclasses.replace(store.meta, image_shape=(96, 128, 3))
     with pytest.raises(ValueError, match=r"field 'image_shape': frames are \(96, 128, 3\)"):
         WorldModelEnv(model, tok, big)
+
+
+def test_eval_normalises_actions_as_training_did(saved, tmp_path):
+    """The same model on the same store gets the same actions in sampo eval as in the env."""
+    from types import SimpleNamespace
+
+    import torch
+
+    from sampo.evaluation.loading import load
+
+    path, store = saved
+    other = tmp_path / "model"
+    shutil.copytree(path, other)
+    wide = dataclasses.replace(store.meta, action_low=[-9.0, -9.0], action_high=[9.0, 9.0])
+    write_training_data(other, SimpleNamespace(meta=wide, root=store.root))
+    with pytest.warns(UserWarning, match="actions are normalised as in training"):
+        got = load(other, store.root, torch.device("cpu"))
+    assert got.actions.action_high == [9.0, 9.0]
+    assert load(path, store.root, torch.device("cpu")).actions.action_high == store.meta.action_high

@@ -143,7 +143,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
         name, unit = DESCRIPTIONS[key][:2]
         v, sd = m[key], (m.get("std") or {}).get(key)
         text = "null" if v is None else f"{v:.4g}" + (f" ± {sd:.2g}" if sd is not None else "")
-        why = f"  ({m['notes'][key]})" if v is None and key in m["notes"] else ""
+        why = f"  ({m['notes'][key]})" if key in m["notes"] else ""  # why null, or a caveat
         print(f"{name:<11} {text} {unit if v is not None else ''}{why}")
     print(f"report     {args.out}/report.md  ({m['timing']['total']:.1f} s)")
     return 0

@@ -35,7 +35,10 @@ class EvalData:
         tokenizer=None,
         latent_cache=None,
         batch_size: int = 128,
+        action_meta=None,
     ) -> None:
+        """``action_meta``: the metadata whose action bounds and a_∅ normalise the actions
+        (the model's training data's; default: the store's)."""
         if tokenizer is None and latent_cache is None:
             raise ValueError("EvalData needs a tokenizer or a latent cache")
         self.store = store
@@ -45,7 +48,8 @@ class EvalData:
         self.cache = latent_cache
         self.batch_size = batch_size
         meta = store.meta
-        self.normalizer = None if meta.action_free else ActionNormalizer.from_meta(meta)
+        norm_meta = action_meta or meta
+        self.normalizer = None if meta.action_free else ActionNormalizer.from_meta(norm_meta)
         self.episodes = store.episode_ids(split)
         if not self.episodes:
             raise ValueError(f"{store.root}: split {split!r} has no episodes to evaluate")

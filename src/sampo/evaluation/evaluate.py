@@ -130,7 +130,8 @@ def evaluate(
     got = load(checkpoint, data, resolve_device(o.device), tokenizer, latents)
     model, store = got.model, got.store
     applied = apply_inference_overrides(model, model_over)  # e.g. model.rectification=true
-    eval_data = EvalData(store, proto.split, list(model.cfg.scales), got.tokenizer, got.cache)
+    eval_data = EvalData(store, proto.split, list(model.cfg.scales), got.tokenizer, got.cache,
+                         action_meta=got.actions)  # fmt: skip
     ctx = EvalContext(model, got.tokenizer, eval_data, proto, o)
     for n in got.notes:
         ctx.note("latents", n)

@@ -9,6 +9,7 @@ from typing import Any
 
 import torch
 
+from sampo.data.meta import DatasetMeta
 from sampo.data.store import EpisodeStore
 from sampo.evaluation.eval_data import resolve_latent_cache
 from sampo.tokenizer.autoencoder import Tokenizer
@@ -29,6 +30,9 @@ class Loaded:
     store: EpisodeStore
     cache: LatentCache | None  # a latent cache matching the tokenizer and the data, if any
     notes: list[str] = field(default_factory=list)  # latent caches found and refused
+    # whose action bounds and a_∅ the evaluation normalises with: the model's training data
+    # where it carries a record of it (sampo.world.training_data), else the store's
+    actions: DatasetMeta | None = None
 
 
 def load(
@@ -52,7 +56,7 @@ def load(
     cache, notes = resolve_latent_cache(cands, tok, store)
     if latents is not None and cache is None:
         raise ValueError(notes[0] if notes else f"{latents}: not a latent cache")
-    return Loaded(ckpt, model, tok, store, cache, notes)
+    return Loaded(ckpt, model, tok, store, cache, notes, _action_meta(model, store, ckpt))
 
 
 def check_compatible(model, tokenizer, store: EpisodeStore, where: Path) -> None:
@@ -83,10 +87,6 @@ def check_compatible(model, tokenizer, store: EpisodeStore, where: Path) -> None
                 f"{store.root / 'meta.json'}: field 'action_dim' is {meta.action_dim}, the model "
                 f"takes {cfg.action_dim}"
             )
-        trained = read_training_data(where) if Path(where).is_dir() else None
-        if trained is not None:  # a store normalising its actions otherwise than training did
-            model.training_meta = trained.meta
-            action_meta(model, meta, store.root / "meta.json", use_model=False)
 
 
 def model_summary(model) -> dict[str, Any]:
@@ -105,3 +105,14 @@ def model_summary(model) -> dict[str, Any]:
         "rectification": getattr(cfg, "rectification", False),
         "parameters": sum(p.numel() for p in model.parameters()),
     }
+
+
+def _action_meta(model, store: EpisodeStore, ckpt: Path) -> DatasetMeta | None:
+    """The metadata the actions are normalised with: the model's training record where it has
+    one (a warning where the store normalises otherwise), else the store's."""
+    if store.meta.action_free or not model.cfg.action_conditioned:
+        return None
+    trained = read_training_data(ckpt) if Path(ckpt).is_dir() else None
+    if trained is not None:
+        model.training_meta = trained.meta
+    return action_meta(model, store.meta, store.root / "meta.json")

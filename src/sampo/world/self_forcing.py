@@ -113,7 +113,8 @@ def omega_weights(
             per_scale = per_scale * num_scales
         elif len(per_scale) != num_scales:
             raise ConfigError(
-                f"rollout.omega_scale: {len(per_scale)} weights for a model of {num_scales} scales"
+                f"rollout.omega_scale: {len(per_scale)} weights for a model of {num_scales} "
+                f"scales (give {num_scales}, coarsest first, or one for all)"
             )
     norm = float(horizon) if cfg.omega_normalize and horizon > 0 else 1.0
     return tuple(

@@ -88,22 +88,20 @@ def _normalisation(meta: DatasetMeta) -> tuple:
     return values(meta.action_low), values(meta.action_high), values(meta.noop_action)
 
 
-def action_meta(model, meta: DatasetMeta, where, use_model: bool = True) -> DatasetMeta:
+def action_meta(model, meta: DatasetMeta, where) -> DatasetMeta:
     """The metadata whose action bounds and a_∅ the model's actions are normalised with: the
-    model's training record (``model.training_meta``, set by the loaders) where it has one and
-    ``use_model``, else ``meta`` (the store at hand); a warning naming ``where`` when the two
-    normalise differently."""
+    model's training record (``model.training_meta``, set by the loaders) where it has one,
+    with a warning naming ``where`` when ``meta`` (the store at hand) normalises otherwise;
+    else ``meta`` itself."""
     trained = getattr(model, "training_meta", None)
     if trained is None or trained.action_free or meta.action_free:
         return meta
     if _normalisation(trained) != _normalisation(meta):
         low, high, noop = _normalisation(trained)
-        used = ("actions are normalised as in training" if use_model
-                else "this run normalises with the store's")  # fmt: skip
         warnings.warn(
             f"{where}: the store's action bounds / no-op differ from the ones the model was "
             f"trained with (low {list(low)}, high {list(high)}, no-op "
-            f"{None if noop is None else list(noop)}); {used}",
+            f"{None if noop is None else list(noop)}); actions are normalised as in training",
             stacklevel=2,
         )
-    return trained if use_model else meta
+    return trained
