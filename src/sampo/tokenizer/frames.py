@@ -62,8 +62,10 @@ def check_frames_fit(tokenizer, image_shape, where) -> None:
     size = int(size)
     shape = tuple(int(x) for x in image_shape)
     if shape != (size, size, 3):
+        fix = "use a tokenizer trained on frames of this size"
+        if shape[0] != shape[1]:
+            fix = f"tokenizers take square frames: import the data again with --resize {size}"
         raise ValueError(
             f"{where}: field 'image_shape': frames are {shape}, but the "
-            f"tokenizer (fingerprint {tokenizer.fingerprint()}) takes ({size}, {size}, 3); use a "
-            "tokenizer trained on frames of this size"
+            f"tokenizer (fingerprint {tokenizer.fingerprint()}) takes ({size}, {size}, 3); {fix}"
         )

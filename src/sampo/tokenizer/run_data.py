@@ -76,9 +76,7 @@ class RunData:
             fix = (f"override model.image_size={h}" if h == w else "the tokenizer takes square "
                    f"frames: import the data again with --resize N (sampo import ... --resize "
                    f"{size}, a centre crop to N x N)")  # fmt: skip
-            raise ConfigError(
-                f"{where}: frames are {shape} but tokenizer.model.image_size is {size}; {fix}"
-            )
+            raise ConfigError(f"{where}: frames are {shape} but model.image_size is {size}; {fix}")
 
 
 def _splits(store) -> tuple[list[int], list[int], str]:
