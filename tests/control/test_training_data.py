@@ -31,6 +31,10 @@ def test_the_record_is_read_back_and_refuses_a_broken_file(saved, tmp_path):
     assert rec.meta.action_high == store.meta.action_high and rec.meta.noop_action == [0.0, 0.0]
     model, _ = load_world(path)
     assert model.training_meta.action_low == store.meta.action_low
+    from sampo.world import WorldModel
+
+    plain = WorldModel.from_pretrained(path)  # every loader attaches it, not only load_world
+    assert plain.training_meta.action_high == store.meta.action_high
     broken = tmp_path / "broken"
     shutil.copytree(path, broken)
     (broken / FILE).write_text('{"meta": {"format": "nope"}}')

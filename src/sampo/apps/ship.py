@@ -47,6 +47,7 @@ from sampo.control.pretrained import (
     world_fingerprint,
 )
 from sampo.core.io import XZ_SUFFIX, atomic_write_json, atomic_write_text, file_sha256, read_json
+from sampo.world.training_data import data_record
 
 MAX_BYTES = 10_000_000
 
@@ -191,9 +192,7 @@ def ship_model(
     _pack_weights(tmp / "world_model.safetensors", rounded_w)
     _pack_weights(tmp / "tokenizer" / "tokenizer.safetensors", rounded_t)
     norm = StateNormalizer.from_store(store, "train") if model.cfg.proprio_dim else None
-    shipped_meta = store.meta.to_json() | {"episodes": [], "splits": {}, "complete": True}
-    state_norm = norm.to_json() if norm else {}
-    atomic_write_json(tmp / DATASET_FILE, {"meta": shipped_meta, "state_norm": state_norm})
+    atomic_write_json(tmp / DATASET_FILE, data_record(store, norm))
     files = sorted(p for p in tmp.rglob("*") if p.is_file())
     storage = {
         "bytes": sum(p.stat().st_size for p in files),

@@ -26,13 +26,13 @@ import numpy as np
 
 from sampo.core.io import read_json, state_fingerprint
 from sampo.data.meta import DatasetMeta
-from sampo.world.training_data import read_data_record
+from sampo.world.training_data import SHIPPED_FILE, read_data_record
 
 SHIPPED_ROOT = Path(__file__).resolve().parents[1] / "pretrained_models"
 DEFAULT = "pusht"
 CARD_FILE = "card.json"
 CARD_MD = "MODEL_CARD.md"
-DATASET_FILE = "dataset.json"
+DATASET_FILE = SHIPPED_FILE
 PREFIX = "pretrained:"
 
 

@@ -14,9 +14,10 @@ from sampo.data.store import EpisodeStore
 from sampo.evaluation.eval_data import resolve_latent_cache
 from sampo.tokenizer.autoencoder import Tokenizer
 from sampo.tokenizer.cache import LatentCache
+from sampo.tokenizer.frames import check_frames_fit
 from sampo.world.persist import CONFIG_FILE, load_tokenizer
 from sampo.world.persist import model_dir as resolve_checkpoint
-from sampo.world.training_data import action_meta, read_training_data
+from sampo.world.training_data import action_meta
 from sampo.world.world_model import WorldModel
 
 __all__ = ["CONFIG_FILE", "Loaded", "load", "model_summary", "resolve_checkpoint"]
@@ -56,7 +57,10 @@ def load(
     cache, notes = resolve_latent_cache(cands, tok, store)
     if latents is not None and cache is None:
         raise ValueError(notes[0] if notes else f"{latents}: not a latent cache")
-    return Loaded(ckpt, model, tok, store, cache, notes, _action_meta(model, store, ckpt))
+    actions = None
+    if model.cfg.action_conditioned and not store.meta.action_free:  # the training bounds
+        actions = action_meta(model, store.meta, store.root / "meta.json")
+    return Loaded(ckpt, model, tok, store, cache, notes, actions)
 
 
 def check_compatible(model, tokenizer, store: EpisodeStore, where: Path) -> None:
@@ -71,12 +75,7 @@ def check_compatible(model, tokenizer, store: EpisodeStore, where: Path) -> None
             f"{where}: the model has {cfg.latent_channels} latent channels, the tokenizer "
             f"{tokenizer.latent_channels}"
         )
-    size = getattr(getattr(tokenizer, "cfg", None), "image_size", None)
-    if size is not None and tuple(meta.image_shape[:2]) != (size, size):
-        raise ValueError(
-            f"{store.root / 'meta.json'}: frames are {tuple(meta.image_shape)}, the tokenizer "
-            f"takes {size}x{size}"
-        )
+    check_frames_fit(tokenizer, meta.image_shape, store.root / "meta.json")
     if cfg.action_conditioned:
         if meta.action_free:
             raise ValueError(
@@ -105,14 +104,3 @@ def model_summary(model) -> dict[str, Any]:
         "rectification": getattr(cfg, "rectification", False),
         "parameters": sum(p.numel() for p in model.parameters()),
     }
-
-
-def _action_meta(model, store: EpisodeStore, ckpt: Path) -> DatasetMeta | None:
-    """The metadata the actions are normalised with: the model's training record where it has
-    one (a warning where the store normalises otherwise), else the store's."""
-    if store.meta.action_free or not model.cfg.action_conditioned:
-        return None
-    trained = read_training_data(ckpt) if Path(ckpt).is_dir() else None
-    if trained is not None:
-        model.training_meta = trained.meta
-    return action_meta(model, store.meta, store.root / "meta.json")

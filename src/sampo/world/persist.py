@@ -17,6 +17,7 @@ from sampo import __version__
 from sampo.core.config import ConfigError, load_config
 from sampo.core.io import atomic_save_safetensors, atomic_write_json, load_checked_state, read_json
 from sampo.world.config import WorldModelConfig
+from sampo.world.training_data import attach_record
 
 CONFIG_FILE = "world_model.json"
 WEIGHTS_FILE = "world_model.safetensors"
@@ -118,7 +119,8 @@ def read_model_meta(directory) -> dict:
 
 def load_pretrained(directory, device="cpu"):
     """The world model saved in ``directory`` (or in a ``sampo train`` run's ``model/``,
-    :func:`model_dir`), on ``device``, in eval mode; errors name the file and field."""
+    :func:`model_dir`), on ``device``, in eval mode, with what its folder records of its data
+    (:func:`sampo.world.training_data.attach_record`); errors name the file and field."""
     from sampo.world.world_model import WorldModel
 
     directory = model_dir(directory)
@@ -127,7 +129,7 @@ def load_pretrained(directory, device="cpu"):
     if meta.get("family", "sampo++") == "sampo":  # the conference baseline (model.family=sampo)
         from sampo.world.sampo.persist import load_pretrained as load_sampo
 
-        return load_sampo(directory, meta, device)
+        return attach_record(load_sampo(directory, meta, device), directory)
     # save_pretrained writes every key; a missing one must not fall back to its default silently,
     # except the training-only options added since the format began (TRAINING_ONLY_ADDED), which
     # do not change the saved network and read as "off"
@@ -148,7 +150,7 @@ def load_pretrained(directory, device="cpu"):
         from sampo.world.rectification import attach_tokenizer
 
         attach_tokenizer(model, directory / TOKENIZER_DIR)  # a path, loaded on first use
-    return model.to(device).eval()
+    return attach_record(model, directory).to(device).eval()
 
 
 def load_tokenizer(directory, device="cpu"):

@@ -22,6 +22,7 @@ from sampo.core.io import atomic_write_json, read_json
 from sampo.data.meta import DatasetMeta
 
 FILE = "training_data.json"
+SHIPPED_FILE = "dataset.json"  # a shipped model's record (sampo.control.pretrained)
 
 
 @dataclass
@@ -32,18 +33,39 @@ class TrainingData:
     store: str  # the store's path when the model was saved (informative)
 
 
-def write_training_data(directory, store, state_norm=None) -> Path:
-    """Write ``directory/training_data.json`` for a model trained on ``store`` (an
-    ``EpisodeStore``) with the proprioceptive state normaliser ``state_norm`` (or None)."""
+def data_record(store, state_norm=None) -> dict:
+    """The record of a model trained on ``store`` (an ``EpisodeStore``) with the proprioceptive
+    state normaliser ``state_norm`` (or None): ``meta`` (without episodes) and ``state_norm``,
+    the body of ``training_data.json`` and of a shipped model's ``dataset.json``."""
     meta = store.meta.to_json() | {"episodes": [], "splits": {}, "complete": True}
-    body = {
-        "store": str(Path(store.root).resolve()),
-        "meta": meta,
-        "state_norm": state_norm.to_json() if state_norm is not None else {},
-    }
+    return {"meta": meta, "state_norm": state_norm.to_json() if state_norm is not None else {}}
+
+
+def write_training_data(directory, store, state_norm=None) -> Path:
+    """Write ``directory/training_data.json`` (:func:`data_record`, with the store's path)."""
+    body = {"store": str(Path(store.root).resolve()), **data_record(store, state_norm)}
     path = Path(directory) / FILE
     atomic_write_json(path, body)
     return path
+
+
+def attach_record(model, directory):
+    """Set on a loaded ``model`` what its folder records of its data: ``model.training_meta``
+    and, where its head learned a state, ``model.proprio_stats = (mean, std)``, from a shipped
+    model's ``dataset.json``, else ``training_data.json``; nothing where it has neither.
+    Returns ``model``."""
+    path = Path(directory) / SHIPPED_FILE
+    if path.is_file():
+        meta, mean, std, _ = read_data_record(path, "shipped dataset metadata")
+    else:
+        trained = read_training_data(directory)
+        if trained is None:
+            return model
+        meta, mean, std = trained.meta, trained.state_mean, trained.state_std
+    model.training_meta = meta
+    if len(mean):
+        model.proprio_stats = (mean, std)
+    return model
 
 
 def read_training_data(directory) -> TrainingData | None:

@@ -30,6 +30,7 @@ FORMAT_ONLY: dict[str, tuple[str, tuple[str, ...]]] = {
     "action_key": ("--action-key", ("rlds", "lerobot")),
     "action_dim": ("--action-dim", ("robonet",)),
     "test_list": ("--test-list", ("robonet",)),
+    "tolerance": ("--tolerance", ("lerobot",)),
 }
 
 
@@ -41,8 +42,6 @@ def check_options(fmt: str, opts: ImportOptions) -> None:
             raise ValueError(
                 f"{flag}: the {fmt} importer does not take it (only {', '.join(formats)})"
             )
-    if opts.tolerance != defaults.tolerance and fmt != "lerobot":
-        raise ValueError(f"--tolerance: the {fmt} importer does not take it (only lerobot)")
 
 
 def get_importer(fmt: str, src: str | Path, opts: ImportOptions) -> Importer:
