@@ -208,7 +208,9 @@ def main(argv: list[str] | None = None) -> dict:
                                      tokenizer=tokenizer, dtype=dtype, decode=decode,
                                      seed=args.seed, **kw)  # fmt: skip
 
-            warm = {p: round(timed(lambda p=p: run(p, 1))[0], 2) for p in use}
+            # untimed: the whole horizon, so every shape of the timed runs is warm (a one-frame
+            # warm-up leaves the growing planner cache's shapes cold; see rollout_vs_official.py)
+            warm = {p: round(timed(lambda p=p, h=horizon: run(p, h))[0], 2) for p in use}
             walls, cpus, loads = {p: [] for p in use}, {p: [] for p in use}, []
             for r in range(args.repeats):
                 for p in use[r % len(use) :] + use[: r % len(use)]:

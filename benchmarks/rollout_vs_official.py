@@ -177,8 +177,12 @@ def main(argv: list[str] | None = None) -> dict:
             continue
         fns = runners(batch, DTYPES[dt], args.horizon, official, sampo, tokenizer, args.compile)
         warm = {}
-        for name, fn in fns.items():  # allocation, kernel choice, compilation
-            warm[name] = round(timed(lambda fn=fn: fn(1))[0], 2)
+        # one untimed rollout of the whole horizon per variant: allocation, kernel choice and
+        # compilation for every shape the timed rollouts meet (the planner's cache and the
+        # renderer's history grow frame by frame, so a one-frame warm-up leaves later frames'
+        # shapes cold: measured 5.6 against 8.3 frames/s for compiled bf16 at batch 1)
+        for name, fn in fns.items():
+            warm[name] = round(timed(lambda fn=fn: fn(args.horizon))[0], 2)
         walls = {n: [] for n in fns}
         cpus = {n: [] for n in fns}
         loads = []

@@ -349,3 +349,26 @@ def test_a_recorded_noop_of_the_wrong_size_names_the_field(tmp_path):
     opts = ImportOptions(noop=[0.5, 0.5, 0.5])
     import_dataset("lerobot", tmp_path / "lr", tmp_path / "b2", opts, progress=False)
     assert EpisodeStore.open(tmp_path / "b2").meta.noop_action == [0.5] * 3
+
+
+def test_an_fps_that_contradicts_the_timestamps_is_named(tmp_path, recwarn):
+    """info.json's fps against the rows' timestamp steps (careless import report I8): a rate
+    more than 10 % apart warns once, naming the file and field; the store keeps every row and
+    the recorded fps; --fps silences it."""
+    root = tmp_path / "ds"
+    eps = write_v21(root)
+    info = json.loads((root / "meta/info.json").read_text())
+    (root / "meta/info.json").write_text(json.dumps({**info, "fps": 2 * FPS}))
+    said = r"meta/info.json: field 'fps' is 20, but the timestamps of .*episode_000000.parquet"
+    with pytest.warns(UserWarning, match=said + r" \(episode 0\) step at 10 per second") as rec:
+        import_dataset("lerobot", root, tmp_path / "o1", progress=False)
+    assert sum("field 'fps'" in str(w.message) for w in rec) == 1
+    store = EpisodeStore.open(tmp_path / "o1")
+    assert store.meta.fps == 2 * FPS and len(store) == len(eps)
+    recwarn.clear()
+    import_dataset("lerobot", root, tmp_path / "o2", ImportOptions(fps=FPS), progress=False)
+    assert not [w for w in recwarn if "field 'fps'" in str(w.message)]
+    (root / "meta/info.json").write_text(json.dumps(info))
+    recwarn.clear()
+    import_dataset("lerobot", root, tmp_path / "o3", progress=False)
+    assert not [w for w in recwarn if "field 'fps'" in str(w.message)]

@@ -26,6 +26,7 @@ camera is ``--camera KEY`` (full key or the part after ``observation.images.``),
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -263,6 +264,7 @@ class LeRobotImporter(Importer):
         if n < 2:
             raise ValueError(f"{where}: {n} row(s)")
         ts = column_array(table, "timestamp", where).astype(np.float64).reshape(n)
+        self._check_rate(ts, where)
         frames = self._frames(table, row, ep, ts, where)
         actions = None
         if self.action_key:
@@ -283,6 +285,24 @@ class LeRobotImporter(Importer):
             instruction=str(tasks[0]) if tasks else None,
             rewards=rewards,
         )
+
+    def _check_rate(self, ts: np.ndarray, where: str) -> None:
+        """Warn (once per import) where the rows' timestamps step at another rate than
+        ``info.json``'s ``fps`` (more than 10 % apart): the store keeps every row as one step and
+        records ``fps``, which then mislabels the data's time step."""
+        steps = np.diff(ts)
+        done = self.opts.fps or getattr(self, "_rate_warned", False)
+        if done or not len(steps) or np.median(steps) <= 0:
+            return
+        rate, fps = 1.0 / float(np.median(steps)), float(self.meta["fps"])
+        if abs(rate - fps) > 0.1 * fps:
+            self._rate_warned = True
+            warnings.warn(
+                f"{self.info_path}: field 'fps' is {fps:g}, but the timestamps of {where} step "
+                f"at {rate:.3g} per second; the store records {fps:g} (pass --fps to set the "
+                "rate; frames are not resampled)",
+                stacklevel=2,
+            )
 
     def _frames(self, table, row: dict, ep: int, ts: np.ndarray, where: str) -> np.ndarray:
         key = self.camera
