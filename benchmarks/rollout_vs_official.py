@@ -180,7 +180,7 @@ def main(argv: list[str] | None = None) -> dict:
         # one untimed rollout of the whole horizon per variant: allocation, kernel choice and
         # compilation for every shape the timed rollouts meet (the planner's cache and the
         # renderer's history grow frame by frame, so a one-frame warm-up leaves later frames'
-        # shapes cold: measured 5.6 against 8.3 frames/s for compiled bf16 at batch 1)
+        # shapes cold: compiled bf16 at batch 1 measured 5.6 against 7.4 frames/s)
         for name, fn in fns.items():
             warm[name] = round(timed(lambda fn=fn: fn(args.horizon))[0], 2)
         walls = {n: [] for n in fns}

@@ -98,6 +98,7 @@ class LeRobotImporter(Importer):
             )
         self.features: dict = self.meta["features"]
         self._table_cache: tuple[Path, object] | None = None
+        self._rate_warned = False  # _check_rate warns once per import
 
     # ------------------------------------------------------------------ schema
     def info(self) -> SourceInfo:
@@ -291,8 +292,7 @@ class LeRobotImporter(Importer):
         ``info.json``'s ``fps`` (more than 10 % apart): the store keeps every row as one step and
         records ``fps``, which then mislabels the data's time step."""
         steps = np.diff(ts)
-        done = self.opts.fps or getattr(self, "_rate_warned", False)
-        if done or not len(steps) or np.median(steps) <= 0:
+        if self.opts.fps or self._rate_warned or not len(steps) or np.median(steps) <= 0:
             return
         rate, fps = 1.0 / float(np.median(steps)), float(self.meta["fps"])
         if abs(rate - fps) > 0.1 * fps:
