@@ -17,7 +17,7 @@ import torch.nn.functional as F
 from sampo.world.packed import PackedLinear
 from sampo.world.sampler import sampler_for, supports
 from tests.world.testkit import (
-    AVX512,
+    FP32_EXACT,
     NATIVE_BF16,
     actions,
     bf16_agree,
@@ -105,9 +105,10 @@ def test_fp32_fast_path_matches_to_float32_rounding(name):
 def test_fp32_velocity_network_is_bit_identical_on_one_step():
     """With one time and batch 1 the time table has the reference's row counts: the restructured
     network (held weights, one-call rotary, value-only single-token attention) then computes the
-    same products: exact on an AVX-512 / AMX CPU. On an AVX2-only CPU the prepacked weights'
+    same products: exact on an Intel AVX-512 / AMX CPU. On an AVX2-only CPU the prepacked weights'
     kernel sums the 64 tokens of the 8x8 scale in another order (measured: 1.2e-6 at a largest
-    value of 5.5, 2.5 float32 ulps there), so there the check allows 8 ulps of the largest."""
+    value of 5.5, 2.5 float32 ulps there), and so does MKL on an AVX-512 AMD EPYC, so there the
+    check allows 8 ulps of the largest."""
     model = _model()
     r, sampler = model.renderer, sampler_for(model, torch.float32)
     for s, side in enumerate(model.cfg.scales):
@@ -118,8 +119,8 @@ def test_fp32_velocity_network_is_bit_identical_on_one_step():
             plan = r.prepare([ctx], state, act, [s])
             want = r.velocity([x], torch.full((1, 1), tau), plan)
             got = sampler.velocity(x, plan, sampler.time_table(plan, torch.tensor([tau]))[0])
-        assert _same(want.velocity[0], got[0], AVX512, ulps=8)
-        assert _same(want.control_residual[0], got[2], AVX512, ulps=8)
+        assert _same(want.velocity[0], got[0], FP32_EXACT, ulps=8)
+        assert _same(want.control_residual[0], got[2], FP32_EXACT, ulps=8)
 
 
 @pytest.mark.parametrize("name", ["acvf", "heun_delta_history"])

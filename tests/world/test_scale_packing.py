@@ -13,7 +13,7 @@ import torch
 from sampo.world.sampler import FastSampler, sampler_for
 from sampo.world.scale_packing import packable, step_groups
 from tests.world.test_sampler import _parts
-from tests.world.testkit import AVX512, NATIVE_BF16, actions, perturb, pyramid, tiny_model
+from tests.world.testkit import AMX, actions, perturb, pyramid, tiny_model
 
 TC, HORIZON = 2, 3
 
@@ -64,7 +64,7 @@ def test_packed_matches_one_scale_at_a_time_in_bf16(name):
     model = _model(**CONFIGS[name])
     one, packed = _rollout(model, "bfloat16", False), _rollout(model, "bfloat16", True)
     gap, top = _gap(one, packed)
-    if AVX512 and NATIVE_BF16:  # the matmuls give the same bits for any number of rows
+    if AMX:  # the matmuls give the same bits for any number of rows
         assert gap == 0.0
     else:  # emulated bf16 rounds by the buffers' layout: bf16 rounding through 3 frames
         assert gap <= 0.05 * top, (gap, top)

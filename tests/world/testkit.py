@@ -14,17 +14,33 @@ from sampo.world import WorldModel, WorldModelConfig
 
 SCALES = [1, 2, 4, 8]
 
-# Where a product's bits depend on the CPU: the kernels of an AVX-512 / AMX CPU give the
-# reference's bits; an AVX2-only CPU (AMD EPYC here) sums in another order by shape and, with no
-# bf16 units, emulates bf16 with results that depend on the buffers' layout.
+# Where a product's bits depend on the CPU: the kernels of an Intel AVX-512 / AMX CPU give the
+# reference's bits; an AVX2-only CPU (AMD EPYC here) sums in another order by shape, and so does a
+# Zen-class AMD EPYC with AVX-512 (measured 2026-12-25, fp32 and bf16 alike).
 AVX512 = torch.backends.cpu.get_cpu_capability().startswith("AVX512")
 NATIVE_BF16 = bf16_supported("cpu")
-# bf16 rollouts are bit for bit where the CPU has bf16 units (AMX / avx512_bf16) or only AVX2
-# (AMD EPYC), both measured. On an AVX-512 CPU without bf16 units (measured: a Xeon @ 2.00GHz)
-# oneDNN emulates bf16 with kernels picked by shape and thread count: at 2 threads 4 of the 20
-# fast-path cases of tests/world/test_sampler.py differed from the reference (1 of 20 at one
-# thread), by bf16 rounding carried through the frames; there the fused path's bound applies.
-BF16_EXACT = NATIVE_BF16 or not AVX512
+AMX = bool(getattr(torch.cpu, "_is_amx_tile_supported", lambda: False)())
+
+
+def _intel() -> bool:
+    try:
+        with open("/proc/cpuinfo") as f:
+            return any(line.startswith("vendor_id") and "GenuineIntel" in line for line in f)
+    except OSError:
+        return False
+
+
+# float32 one-step products are bit for bit on Intel AVX-512 CPUs (the AMX Xeon, measured); MKL's
+# kernels on the AVX-512 AMD EPYC sum in another order, as on AVX2-only CPUs
+FP32_EXACT = AVX512 and _intel()
+# bf16 rollouts are bit for bit where the CPU has AMX or only AVX2 (AMD EPYC), both measured.
+# Elsewhere oneDNN picks kernels by shape and thread count and the fused path's bound applies:
+# on an AVX-512 Xeon without bf16 units (emulated bf16) 4 of the 20 fast-path cases of
+# tests/world/test_sampler.py differed from the reference at 2 threads (1 of 20 at one thread),
+# and on a Zen-class EPYC with avx512_bf16 but no AMX (2026-12-25, 2 threads) 1 of the 20 did,
+# with the rollout of the weight-cache test and both bf16 cases of test_scale_packing.py, by
+# bf16 rounding carried through the frames.
+BF16_EXACT = AMX or not AVX512
 
 
 def bf16_agree(ref: Sequence[torch.Tensor], got: Sequence[torch.Tensor]) -> bool:
