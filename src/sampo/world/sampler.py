@@ -19,8 +19,9 @@ float32), and differs only in where the work is done:
 With bfloat16 the result is bit-identical to the reference path where the CPU's bf16 kernels give
 the same bits for any number of rows (AMX and AVX2-only CPUs, measured; on other AVX-512 CPUs,
 with emulated bf16 or with avx512_bf16 on a Zen-class EPYC, oneDNN rounds by shape and thread
-count, so there the two agree to bf16 rounding); with float32, MKL picks other kernels for a handful of rows
-(the batched time table), so the two agree to float32 rounding (the tests state the bounds).
+count, so there the two agree to bf16 rounding); with float32, MKL picks other kernels for a
+handful of rows (the batched time table), so the two agree to float32 rounding (the tests state
+the bounds).
 ``fused=True`` (bf16 only) also lets oneDNN apply the MLP's GELU on the matmul accumulator (one
 pass less, one rounding less) and uses ``scaled_dot_product_attention`` where that kernel is the
 faster one on CPU (it keeps scores and weights in float32): close to, not bit-identical with, the
