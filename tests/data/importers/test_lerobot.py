@@ -365,6 +365,7 @@ def test_an_fps_that_contradicts_the_timestamps_is_named(tmp_path, recwarn):
     assert sum("field 'fps'" in str(w.message) for w in rec) == 1
     store = EpisodeStore.open(tmp_path / "o1")
     assert store.meta.fps == 2 * FPS and len(store) == len(eps)
+    assert [len(store.episode(i).frames) for i in range(len(eps))] == [len(e[0]) for e in eps]
     recwarn.clear()
     import_dataset("lerobot", root, tmp_path / "o2", ImportOptions(fps=FPS), progress=False)
     assert not [w for w in recwarn if "field 'fps'" in str(w.message)]

@@ -291,10 +291,12 @@ class LeRobotImporter(Importer):
         """Warn (once per import) where the rows' timestamps step at another rate than
         ``info.json``'s ``fps`` (more than 10 % apart): the store keeps every row as one step and
         records ``fps``, which then mislabels the data's time step."""
-        steps = np.diff(ts)
-        if self.opts.fps or self._rate_warned or not len(steps) or np.median(steps) <= 0:
+        if self.opts.fps or self._rate_warned or len(ts) < 2:
             return
-        rate, fps = 1.0 / float(np.median(steps)), float(self.meta["fps"])
+        step = float(np.median(np.diff(ts)))
+        if step <= 0:
+            return
+        rate, fps = 1.0 / step, float(self.meta["fps"])
         if abs(rate - fps) > 0.1 * fps:
             self._rate_warned = True
             warnings.warn(
