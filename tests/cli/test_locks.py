@@ -134,7 +134,9 @@ def test_ctrl_c_on_the_process_group_stops_a_pooled_collect_in_one_line(tmp_path
     env = {**os.environ, "PYTHONPATH": f"{SRC}{os.pathsep}{os.environ.get('PYTHONPATH', '')}",
            "OMP_NUM_THREADS": "1"}  # fmt: skip
     cmd = [sys.executable, "-m", "sampo.cli", "collect", "pusht", "--out", str(out),
-           "--episodes", "12", "--steps", "10", "--workers", "2", "--quiet"]  # fmt: skip
+           "--episodes", "12", "--steps", "200", "--workers", "2", "--quiet"]  # fmt: skip
+    # 200 steps per episode: on a fast machine 12 x 10 steps were all collected within the 0.5 s
+    # below, so the signal came after the run and met the interpreter's exit instead
     proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True, env=env,
                             start_new_session=True)  # fmt: skip
     deadline = time.time() + 120
