@@ -7,7 +7,7 @@ weights. One setting per process (inductor's options apply when a graph is compi
     python benchmarks/compiled_wrapper.py --batch 200 --horizon 1 --max-autotune
 
 ``--wrapper auto`` is the library's rule (C++ wrapper up to
-``sampo.world.sampler.CPP_WRAPPER_MAX_BATCH`` rows), ``python`` / ``cpp`` force one. Batch 1
+``sampo.world.compiled_net.CPP_WRAPPER_MAX_BATCH`` rows), ``python`` / ``cpp`` force one. Batch 1
 decodes its frames (the video setting), larger batches stay in latent space (the MPC setting).
 Prints frames/s by wall clock and by process CPU time per repeat; appends a row to ``--out``.
 """
@@ -31,7 +31,7 @@ from speed_common import (  # noqa: E402
     tune_malloc,
 )
 
-import sampo.world.sampler as sampler  # noqa: E402
+import sampo.world.compiled_net as compiled_net  # noqa: E402
 from sampo.core.io import atomic_write_json, read_json  # noqa: E402
 
 
@@ -50,7 +50,7 @@ def main(argv: list[str] | None = None) -> dict:
     import torch._inductor.config as inductor_config
 
     if args.wrapper != "auto":
-        sampler.CPP_WRAPPER_MAX_BATCH = 10**9 if args.wrapper == "cpp" else 0
+        compiled_net.CPP_WRAPPER_MAX_BATCH = 10**9 if args.wrapper == "cpp" else 0
     if args.max_autotune:
         inductor_config.max_autotune = True
         inductor_config.max_autotune_gemm_backends = "CPP,ATEN"

@@ -1,9 +1,9 @@
 """Profile: where the time of one rollout goes (torch.profiler, CPU), at the configuration of
 issue 13 with random weights.
 
-One warm-up rollout of one frame, then ``--horizon`` frames profiled on ``--threads`` threads;
-prints the operators by self CPU time and the share of the total, with the load average, and
-writes them as JSON (``--out``, default benchmarks/results/profile_rollout.json).
+One warm-up rollout of the whole horizon, then ``--horizon`` frames profiled on ``--threads``
+threads; prints the operators by self CPU time and the share of the total, with the load
+average, and writes them as JSON (``--out``, default benchmarks/results/profile_rollout.json).
 
     python benchmarks/profile_rollout.py --dtype bfloat16 --batch 32 --horizon 2   # docs/speed.md
 """
@@ -52,7 +52,7 @@ def main(argv: list[str] | None = None) -> dict:
         return model.rollout(frames, plan[:, :h], context_actions=ctx_act, tokenizer=tokenizer,
                              dtype=args.dtype, decode=not args.no_decode, seed=0, **kw)  # fmt: skip
 
-    run(1)
+    run(args.horizon)  # the whole horizon: every shape the profiled rollout meets (compiled too)
     load = load_average()
     with profile(activities=[ProfilerActivity.CPU]) as prof:
         run(args.horizon)

@@ -138,3 +138,18 @@ def test_rollout_input_errors_name_the_argument():
         model.rollout(ctx, None, context_actions=ctx_act)
     with pytest.raises(ValueError, match="horizon"):
         _model(action_conditioned=False).rollout(ctx)
+
+
+def test_inference_dtype_auto_follows_the_bf16_units_that_training_reads():
+    """``inference_dtype=auto`` and training's ``precision=auto`` read one rule: bf16 where the
+    CPU has bf16 matrix units (AMX or AVX512-BF16), float32 where bf16 is only emulated."""
+    from sampo.core.precision import _cpu_has_bf16_units, resolve_precision
+    from sampo.world.rollout import resolve_dtype
+
+    cpu = torch.device("cpu")
+    want = torch.bfloat16 if _cpu_has_bf16_units() else torch.float32
+    assert resolve_dtype("auto", cpu) == want
+    assert (want == torch.bfloat16) == (resolve_precision("auto", cpu) == "bf16")
+    assert resolve_dtype("float32", cpu) == torch.float32
+    with pytest.raises(ValueError, match="dtype"):
+        resolve_dtype("fp16", cpu)

@@ -188,6 +188,27 @@ def test_compiled_path_matches_to_bf16_rounding():
     assert _gap(ref, comp) < 0.05 * scale
 
 
+@pytest.mark.slow
+def test_compiled_graphs_of_two_models_stay_apart_when_guards_are_skipped(monkeypatch):
+    """Warm shapes run under dynamo's ``skip_guard_eval_unsafe`` stance (only the guards that
+    tell cached graphs apart). A second model of the same architecture, whose frozen weights
+    differ, must never run the first one's graphs: each compiled rollout agrees with its own
+    model's reference, the second time too (skipping every guard would fail this)."""
+    pytest.importorskip("torch._inductor")
+    from sampo.world import compiled_net
+
+    entered = []
+    real = compiled_net._skip_guards
+    monkeypatch.setattr(compiled_net, "_skip_guards", lambda: entered.append(1) or real())
+    kw = dict(scales=[1, 2], ode_steps=[2, 2], planner_grid=2)
+    first, second = _model(**kw), perturb(_model(**kw), seed=9).eval()
+    for model in (first, second, first, second):
+        ref, comp = _rollouts(model, "float32", compile=True)
+        assert _gap(ref, comp) < 1e-4
+    assert entered  # warm shapes did skip the full guards
+    assert _gap(_rollouts(first, "float32")[0], _rollouts(second, "float32")[0]) > 1e-2
+
+
 @pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
 @pytest.mark.parametrize("bias", [True, False])
 def test_packed_linear_gives_the_bits_of_f_linear(dtype, bias):
@@ -229,7 +250,7 @@ def test_a_bf16_residual_stream_stays_within_the_fused_bound():
 def test_a_failing_cpp_wrapper_falls_back_to_the_python_wrapper(monkeypatch):
     """Small CPU batches compile with inductor's C++ wrapper; where that fails, the Python wrapper
     is used from then on (compilation stays on), not eager mode."""
-    from sampo.world import sampler as sampler_mod
+    from sampo.world import compiled_net
 
     model = _model()
     calls = []
@@ -240,7 +261,7 @@ def test_a_failing_cpp_wrapper_falls_back_to_the_python_wrapper(monkeypatch):
             raise RuntimeError("no C++ toolchain")
         return self.net(*args)
 
-    monkeypatch.setattr(sampler_mod.FastSampler, "_compiled_call", fake)
+    monkeypatch.setattr(compiled_net.CompiledNet, "_call", fake)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         ref, fast = _rollouts(model, "bfloat16", compile=True)

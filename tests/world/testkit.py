@@ -11,7 +11,6 @@ import torch
 from sampo.core.precision import bf16_supported
 from sampo.tokenizer.pyramid import build_pyramid
 from sampo.world import WorldModel, WorldModelConfig
-from sampo.world.rollout import fast_bf16_available
 
 SCALES = [1, 2, 4, 8]
 
@@ -20,7 +19,7 @@ SCALES = [1, 2, 4, 8]
 # Zen-class AMD EPYC with AVX-512 (measured 2026-12-25, fp32 and bf16 alike).
 AVX512 = torch.backends.cpu.get_cpu_capability().startswith("AVX512")
 NATIVE_BF16 = bf16_supported("cpu")
-AMX = fast_bf16_available(torch.device("cpu"))  # AMX tiles, as the inference default reads them
+AMX = bool(getattr(torch.cpu, "_is_amx_tile_supported", lambda: False)())  # Intel AMX tiles
 
 
 def _intel() -> bool:

@@ -20,6 +20,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from sampo.core.precision import bf16_supported
 from sampo.tokenizer.pyramid import build_pyramid
 from sampo.world.config import check_ode_steps
 from sampo.world.sampler import next_frame_fn
@@ -37,12 +38,12 @@ class RolloutOutput:
 
 
 def fast_bf16_available(device: torch.device) -> bool:
-    """True where bfloat16 matmul is fast: CUDA with bf16 support, or a CPU with AMX tiles."""
-    if device.type == "cuda":
-        return torch.cuda.is_bf16_supported()
-    if device.type == "cpu":
-        probe = getattr(torch.cpu, "_is_amx_tile_supported", None)
-        return bool(probe and probe())
+    """True where bfloat16 matmul is fast: CUDA with bf16 support, or a CPU with bf16 matrix
+    units (Intel AMX tiles or AVX512-BF16, :func:`sampo.core.precision.bf16_supported`, the
+    rule training's ``precision=auto`` reads). A CPU that only emulates bf16 (AVX2, AVX-512
+    without BF16) stays in float32."""
+    if device.type in ("cuda", "cpu"):
+        return bf16_supported(device.type)
     return False
 
 

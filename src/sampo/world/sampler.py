@@ -34,19 +34,16 @@ one-scale-at-a-time path, not bit for bit.
 
 from __future__ import annotations
 
-import warnings
 import weakref
 
 import torch
 import torch.nn.functional as F
 
 from sampo.world import ode
+from sampo.world.compiled_net import CompiledNet
 from sampo.world.scale_packing import packable, sample_packed
 from sampo.world.velocity_net import VelocityNet
 from sampo.world.world_model import NextFrame, guided_velocity, initial_noise
-
-# compiled graphs for at most this many rows (candidates x clips) use inductor's C++ wrapper
-CPP_WRAPPER_MAX_BATCH = 8
 
 
 def supports(model) -> bool:
@@ -63,8 +60,8 @@ class FastSampler:
     """Held weights of ``model.renderer`` in ``dtype`` and the restructured ODE of one frame.
     Build it with :func:`sampler_for` (cached per model, rebuilt when its weights change).
     ``compile=True`` runs the velocity network through ``torch.compile`` (inductor, with weight
-    freezing), one graph per token count and batch; where compiling fails it warns once and
-    runs eagerly."""
+    freezing; :class:`~sampo.world.compiled_net.CompiledNet`), one graph per token count and
+    batch; where compiling fails it warns once and runs eagerly."""
 
     def __init__(self, model, dtype: torch.dtype, fused: bool = False, compile: bool = False,
                  pack: bool = True):  # fmt: skip
@@ -72,7 +69,7 @@ class FastSampler:
         self.pack = pack  # scale packing where the model allows it (sampo.world.scale_packing)
         self._model, self.renderer, self.dtype = weakref.ref(model), r, dtype
         self.net = VelocityNet(r, dtype, fused and dtype == torch.bfloat16).eval()
-        self.compile, self._compiled, self._cpp_ok = compile, None, True
+        self.compile, self._compiled = compile, CompiledNet(self.net) if compile else None
         self._rot: dict = {}
         self.key = _key(model)
 
@@ -81,24 +78,24 @@ class FastSampler:
         return self._model()
 
     # ------------------------------------------------------------------ time table
-    def time_table(self, plan, taus: torch.Tensor) -> list[dict]:
+    def time_table(self, plan, taus: torch.Tensor) -> list[torch.Tensor]:
         """The flow-time-dependent inputs of every block and of the head for the ODE times
-        ``taus (S,)``, computed in one batched call each: per time, per block
-        ``(shift, 1 + scale, gate) x 2`` and the head's ``(shift, 1 + scale)``."""
+        ``taus (S,)``, one batched call per block: per time one tensor ``(B, n, 6 L d + 2 d)``
+        holding, block after block, ``(shift, 1 + scale, gate) x 2``, then the head's
+        ``(shift, 1 + scale)`` (:func:`~sampo.world.velocity_net.table_parts`). One tensor, not
+        ``6 L + 2``, so that a compiled call guards one input instead of dozens."""
         cd, s, net = self.dtype, taus.shape[0], self.net
         temb = self.renderer.time_emb(taus.view(s, 1).to(plan.cond.device))  # (S, 1, d)
-        cond = F.silu(plan.cond.unsqueeze(0) + temb.unsqueeze(1)).to(cd)  # (S, B, 1, d)
-        blocks = []
-        for blk in net.blocks:
-            sh1, sc1, g1, sh2, sc2, g2 = blk.ada(cond).chunk(6, dim=-1)
-            blocks.append((sh1, 1 + sc1, g1, sh2, 1 + sc2, g2))
-        shift, scale = net.ada_out(cond).chunk(2, dim=-1)
-        head = (shift, 1 + scale)
-
-        def at(parts, k):
-            return tuple(p[k].contiguous() for p in parts)
-
-        return [{"blocks": [at(t, k) for t in blocks], "head": at(head, k)} for k in range(s)]
+        cond = F.silu(plan.cond.unsqueeze(0) + temb.unsqueeze(1)).to(cd)  # (S, B, n, d)
+        parts = []
+        for lin, scales in [(blk.ada, (1, 4)) for blk in net.blocks] + [(net.ada_out, (1,))]:
+            y = lin(cond)  # (S, B, n, k d)
+            chunks = y.unflatten(-1, (-1, cond.shape[-1]))
+            for i in scales:
+                chunks[..., i, :] += 1  # the adaLN scale enters as 1 + scale
+            parts.append(y)
+        table = torch.cat(parts, -1)
+        return [table[k] for k in range(s)]
 
     def rotation(self, plan):
         """The rotary tables of ``plan`` as ``(C, S, perm)``: ``rope.apply`` is
@@ -129,42 +126,11 @@ class FastSampler:
         head = plan.act.get("head")
         args = (x_tau, plan.context, self.rotation(plan), table, preps, head, packed)
         if self.compile:
-            out = self._run_compiled(args)
+            out = self._compiled(args)
             if out is not None:
                 return out
+            self.compile = False  # compiling failed (warned once): eager from now on
         return self.net(*args)
-
-    def _run_compiled(self, args):
-        # small CPU batches are bound by the per-kernel launch cost of inductor's Python
-        # wrapper; its C++ wrapper cuts it (docs/speed.md: about 1.35x at batch 1, slower at 200)
-        x = args[0]
-        cpp = self._cpp_ok and x.device.type == "cpu" and x.shape[0] <= CPP_WRAPPER_MAX_BATCH
-        try:
-            return self._compiled_call(args, cpp)
-        except Exception as exc:  # no compiler, unsupported build: the Python wrapper, else eager
-            if cpp:
-                self._cpp_ok = False
-                warnings.warn(f"inductor's C++ wrapper failed ({exc!r:.200}); using its Python "
-                              "wrapper", stacklevel=2)  # fmt: skip
-                return self._run_compiled(args)
-            msg = f"torch.compile of the renderer failed ({exc!r:.200}); running eagerly"
-            warnings.warn(msg, stacklevel=2)
-            self.compile = False
-            return None
-
-    def _compiled_call(self, args, cpp: bool):
-        if self._compiled is None:
-            import torch._dynamo
-
-            cfg = torch._dynamo.config
-            for name in ("recompile_limit", "cache_size_limit"):
-                if hasattr(cfg, name):
-                    setattr(cfg, name, max(getattr(cfg, name), 64))
-            self._compiled = torch.compile(self.net, dynamic=False)
-        import torch._inductor.config as inductor_config
-
-        with inductor_config.patch(freezing=True, cpp_wrapper=cpp):
-            return self._compiled(*args)
 
     # ------------------------------------------------------------------ one frame
     def sample_next(self, states, history, action, noise=None, generator=None, steps=None,

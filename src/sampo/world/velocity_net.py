@@ -17,6 +17,15 @@ from sampo.world.layers import attention
 from sampo.world.packed import PackedLinear
 
 
+def table_parts(row: torch.Tensor, depth: int) -> list[tuple[torch.Tensor, ...]]:
+    """One row of the sampler's flow-time table ``(B, n, 6 depth d + 2 d)`` as views: per block
+    ``(shift1, 1 + scale1, gate1, shift2, 1 + scale2, gate2)``, then the head's
+    ``(shift, 1 + scale)`` (:meth:`FastSampler.time_table`)."""
+    d = row.shape[-1] // (6 * depth + 2)
+    parts = row.split(d, dim=-1)
+    return [parts[6 * i : 6 * i + 6] for i in range(depth)] + [parts[6 * depth :]]
+
+
 class HeldAcvf(nn.Module):
     def __init__(self, acvf, dtype: torch.dtype) -> None:
         super().__init__()
@@ -74,8 +83,8 @@ class VelocityNet(nn.Module):
 
         ``packed = (sizes, seg)``: several scales in one call (:mod:`sampo.world.scale_packing`).
         ``x_tau`` is then their tokens ``(B, N, C)``, ``sizes`` the token count of each scale
-        and ``seg (N,)`` the scale segment of each token; the table rows are per segment
-        ``(B, n, d)``, attention stays inside each segment, and the outputs are tokens
+        and ``seg (N,)`` the scale segment of each token; the table row is per segment
+        ``(B, n, 6 L d + 2 d)``, attention stays inside each segment, and the outputs are tokens
         ``(B, N, C)`` float32."""
         cd, st = self.dtype, self.stream
         sizes, seg = packed if packed is not None else (None, None)
@@ -83,13 +92,14 @@ class VelocityNet(nn.Module):
         def tok(t):  # per-segment modulation -> per token
             return t if seg is None else t.index_select(1, seg)
 
+        mod = table_parts(tok(table), len(self.blocks))
         if packed is None:
             b, c, hh, ww = x_tau.shape
             x_tau = x_tau.flatten(2).transpose(1, 2).contiguous()
         h = self.x_proj(cast(x_tau, cd))
         h = h + context if st == torch.float32 else cast(h, st) + cast(context, st)
         for i, blk in enumerate(self.blocks):
-            sh1, sc1, g1, sh2, sc2, g2 = (tok(t) for t in table["blocks"][i])
+            sh1, sc1, g1, sh2, sc2, g2 = mod[i]
             a = F.layer_norm(h, h.shape[-1:], eps=blk.eps1) * sc1 + sh1
             h = h + g1 * self._attention(blk, cast(a, cd), rot, sizes)
             a = cast(F.layer_norm(h, h.shape[-1:], eps=blk.eps2) * sc2 + sh2, cd)
@@ -101,7 +111,7 @@ class VelocityNet(nn.Module):
             if blk.acvf is not None:
                 r = blk.acvf(h, preps[i], cd)
                 h = h + (r if st == torch.float32 else cast(r, st))
-        shift, scale = (tok(t) for t in table["head"])
+        shift, scale = mod[-1]
         a = F.layer_norm(h, h.shape[-1:], eps=self.eps_out) * scale + shift
         drift = self.drift_head(cast(a, cd))
         control = None if self.head_acvf is None else self.head_acvf(h, head_prep, cd)
