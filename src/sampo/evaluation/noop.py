@@ -5,6 +5,11 @@ under the step's own action (:func:`~sampo.evaluation.probes.flow_probe`): the c
 the whole network's ``v(x_tau, tau, a) - v(x_tau, tau, a_∅)`` and the drift ``v(x_tau, tau,
 a_∅)``, so the drift cannot depend on the action and passive models are measured the same way.
 
+The probe runs in float32 unless ``--dtype`` asks otherwise: the control effect at a near-null
+action is a few parts in a thousand of the drift, the size of bf16's rounding of the two
+velocities (the quickstart model of 2026-12-25 read 0.076 % in float32 and 0.195 % under bf16
+autocast; docs/speed.md), so under bf16 the figure would measure the rounding.
+
 Steps whose action is exactly a_∅ (ā = 0) are left out and counted: there the control effect is
 zero by construction (ACVF's residual vanishes at ā = 0, and v(a) - v(a_∅) is zero for any
 model), so including them measures the construction, not the calibration. Their share of the
@@ -57,15 +62,16 @@ def noop_metrics(ctx: EvalContext, seed: int) -> NoopMetrics:
             "No-op Res. is measured on near-null non-zero steps only",
         )
         return out
+    dtype = o.dtype or "float32"  # not the model's inference dtype: see the module docstring
     ctx.note(
         "noop_res",
-        f"on {len(points)} near-null non-zero steps; {share} have exactly a_∅ and are left out "
-        "(their control effect is 0 by construction)",
+        f"on {len(points)} near-null non-zero steps, read in {dtype}; {share} have exactly a_∅ "
+        "and are left out (their control effect is 0 by construction)",
     )
     anchors = data.anchors(points, p.context, 1)
     ratio = torch.cat(
         [
-            flow_probe(model, b, stage_seed(seed, 4, j), o.dtype).noop_residual
+            flow_probe(model, b, stage_seed(seed, 4, j), dtype).noop_residual
             for j, b in ctx.batches(anchors)
         ]
     )

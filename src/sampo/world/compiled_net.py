@@ -45,10 +45,12 @@ def _own_code(net):
 
 def _shape_key(args) -> tuple:
     """What the graph of a call depends on, for a fixed network: the shapes of the noisy latent,
-    the context and the time-table row, the packed scale sizes, and which optional inputs exist."""
+    the context and the time-table row, the packed scale sizes, which optional inputs exist,
+    whether autograd records (a graph compiled under ``no_grad`` is frozen and records nothing)
+    and whether the latent asks for gradients."""
     x, context, rot, table, preps, head, packed = args
     sizes = None if packed is None else tuple(packed[0])
-    has = (rot is None, preps[0] is None, head is None)
+    has = (rot is None, preps[0] is None, head is None, torch.is_grad_enabled(), x.requires_grad)
     return (tuple(x.shape), tuple(context.shape), tuple(table.shape), sizes, has)
 
 
