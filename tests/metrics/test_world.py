@@ -310,10 +310,10 @@ def test_noop_res_is_read_on_near_null_non_zero_steps_only(tmp_path):
     assert ctx.counts["noop_exact_zero_steps"] == 11 and ctx.counts["noop_near_null_steps"] == 22
     assert "11 of 22 near-null steps (50.0 %)" in ctx.notes["noop_res"]
     # read in float32 whatever the model's inference dtype (bf16 rounding is the effect's size)
-    model.cfg.inference_dtype = "bfloat16"
-    ctx = EvalContext(model, tiny_tokenizer(), data, proto, EvalOptions(progress=False))
+    bf16 = _awake(tiny_model(), sensitive=True)
+    bf16.cfg.inference_dtype = "bfloat16"
+    ctx = EvalContext(bf16, tiny_tokenizer(), data, proto, EvalOptions(progress=False))
     assert noop_metrics(ctx, seed=0).noop_res == out.noop_res
-    model.cfg.inference_dtype = "float32"
     # only exact zeros: nothing to measure, and the note says why
     zeros = EvalData(
         EpisodeStore.open(_action_store(tmp_path / "zeros", [still])), "test", [1, 2, 4, 8],

@@ -189,11 +189,10 @@ def test_compiled_path_matches_to_bf16_rounding():
 
 
 @pytest.mark.slow
-def test_compiled_graphs_of_two_models_stay_apart_when_guards_are_skipped(monkeypatch):
+def test_compiled_graphs_stay_right_when_guards_are_skipped(monkeypatch):
     """Warm shapes run under dynamo's ``skip_guard_eval_unsafe`` stance (only the guards that
-    tell cached graphs apart). A second model of the same architecture, whose frozen weights
-    differ, must never run the first one's graphs: each compiled rollout agrees with its own
-    model's reference, the second time too (skipping every guard would fail this)."""
+    tell cached graphs apart). Two models of one architecture, whose frozen weights differ, each
+    agree with their own reference, the second time too."""
     pytest.importorskip("torch._inductor")
     from sampo.world import compiled_net
 

@@ -13,8 +13,10 @@ the network's modules) until one matches. Two things make that cheap and keep it
   ``torch.compiler.set_stance(skip_guard_eval_unsafe=True)``, which evaluates only the guards
   that tell the cached graphs apart (here the shapes). The network's weights and attributes are
   never changed after it is built (new weights build a new sampler), which is the condition that
-  mode asks for. A shape not seen before runs with the full guards and compiles; if dynamo still
-  asks for a recompile under the stance, the call is retried with the full guards.
+  mode asks for; the one attribute a caller may switch (the residual stream's dtype) gets a
+  compiled function of its own per value, and the thread count is part of the key. A shape not
+  seen before runs with the full guards and compiles; if dynamo still asks for a recompile
+  under the stance, the call is retried with the full guards.
 
 Small CPU batches use inductor's C++ wrapper (at most :data:`CPP_WRAPPER_MAX_BATCH` rows), which
 moves the launch loop of a few hundred small kernels out of Python; if it fails to build, the
@@ -67,7 +69,7 @@ class CompiledNet:
 
     def __init__(self, net) -> None:
         self.net, self.failed = net, False
-        self._fn = None
+        self._fns: dict = {}  # residual-stream dtype -> compiled function
         self._cpp_ok = True
         self._warm: set = set()  # shape keys that have compiled and run
 
@@ -90,27 +92,40 @@ class CompiledNet:
             self.failed = True
             return None
 
-    def _call(self, args, cpp: bool):
-        if self._fn is None:
-            import torch._dynamo
+    def _compiled(self, stream: torch.dtype):
+        """The compiled function for the network's residual-stream dtype, the one attribute a
+        caller may switch (benchmarks/fused_stream.py): each stream gets a code object, and a
+        cache, of its own, so a switched stream never runs a graph traced for the other,
+        whether or not dynamo guards that attribute."""
+        fn = self._fns.get(stream)
+        if fn is None:
+            import torch._dynamo.config as cfg
 
-            cfg = torch._dynamo.config
             for name in ("recompile_limit", "cache_size_limit"):
                 if hasattr(cfg, name):
                     setattr(cfg, name, max(getattr(cfg, name), 64))
-            self._fn = torch.compile(_own_code(self.net), dynamic=False)
+            # fullgraph: a graph break would compile VelocityNet.forward as a frame of its own,
+            # whose code object (and dynamo cache) every sampler shares; it fails over to eager
+            fn = torch.compile(_own_code(self.net), dynamic=False, fullgraph=True)
+            self._fns[stream] = fn
+        return fn
+
+    def _call(self, args, cpp: bool):
         import torch._inductor.config as inductor_config
 
-        key = _shape_key(args)
+        stream = self.net.stream
+        fn = self._compiled(stream)
+        # the thread count is baked into inductor's OpenMP kernels
+        key = (_shape_key(args), stream, torch.get_num_threads())
         with inductor_config.patch(freezing=True, cpp_wrapper=cpp):
             if key in self._warm:
                 try:
                     with _skip_guards():
-                        return self._fn(*args)
+                        return fn(*args)
                 except RuntimeError as exc:  # dynamo wants a recompile: full guards below
                     if "ecompil" not in str(exc):
                         raise
                     self._warm.discard(key)
-            out = self._fn(*args)
+            out = fn(*args)
         self._warm.add(key)
         return out

@@ -121,7 +121,7 @@ class FastSampler:
             self._rot[key] = (c, s, perm, p)
         return self._rot[key]
 
-    def velocity(self, x_tau: torch.Tensor, plan, table: dict, packed=None):
+    def velocity(self, x_tau: torch.Tensor, plan, table: torch.Tensor, packed=None):
         preps = plan.act.get("blocks") or [None] * len(self.net.blocks)
         head = plan.act.get("head")
         args = (x_tau, plan.context, self.rotation(plan), table, preps, head, packed)
