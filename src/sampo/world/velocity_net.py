@@ -93,6 +93,7 @@ class VelocityNet(nn.Module):
             return t if seg is None else t.index_select(1, seg)
 
         mod = table_parts(tok(table), len(self.blocks))
+        b = c = hh = ww = None  # bound on every path: as_map closes over them (dynamo reads cells)
         if packed is None:
             b, c, hh, ww = x_tau.shape
             x_tau = x_tau.flatten(2).transpose(1, 2).contiguous()
