@@ -8,7 +8,7 @@ from collections.abc import Sequence
 
 import torch
 
-from sampo.core.precision import bf16_supported
+from sampo.core.precision import bf16_supported, cpu_has_amx
 from sampo.tokenizer.pyramid import build_pyramid
 from sampo.world import WorldModel, WorldModelConfig
 
@@ -19,7 +19,7 @@ SCALES = [1, 2, 4, 8]
 # Zen-class AMD EPYC with AVX-512 (measured 2026-12-25, fp32 and bf16 alike).
 AVX512 = torch.backends.cpu.get_cpu_capability().startswith("AVX512")
 NATIVE_BF16 = bf16_supported("cpu")
-AMX = bool(getattr(torch.cpu, "_is_amx_tile_supported", lambda: False)())  # Intel AMX tiles
+AMX = cpu_has_amx()  # Intel AMX tiles
 
 
 def _intel() -> bool:

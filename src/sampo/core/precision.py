@@ -19,11 +19,14 @@ import torch
 PRECISIONS = ("auto", "bf16", "fp32")
 
 
+def cpu_has_amx() -> bool:
+    """Whether this CPU has Intel AMX tiles."""
+    return bool(getattr(torch.cpu, "_is_amx_tile_supported", lambda: False)())
+
+
 def _cpu_has_bf16_units() -> bool:
-    cpu = torch.cpu
-    amx = getattr(cpu, "_is_amx_tile_supported", lambda: False)()
-    avx512_bf16 = getattr(cpu, "_is_avx512_bf16_supported", lambda: False)()
-    return bool((amx or avx512_bf16) and torch.backends.mkldnn.is_available())
+    avx512_bf16 = getattr(torch.cpu, "_is_avx512_bf16_supported", lambda: False)()
+    return bool((cpu_has_amx() or avx512_bf16) and torch.backends.mkldnn.is_available())
 
 
 def _probe(device_type: str) -> bool:

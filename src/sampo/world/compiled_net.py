@@ -65,17 +65,16 @@ def _skip_guards():
 
 class CompiledNet:
     """``torch.compile`` of one :class:`~sampo.world.velocity_net.VelocityNet`; calling it
-    returns the network's output, or ``None`` once compiling has failed (then run eagerly)."""
+    returns the network's output, or ``None`` where compiling failed (warned; the caller then
+    runs eagerly and stops calling it)."""
 
     def __init__(self, net) -> None:
-        self.net, self.failed = net, False
+        self.net = net
         self._fns: dict = {}  # residual-stream dtype -> compiled function
         self._cpp_ok = True
         self._warm: set = set()  # shape keys that have compiled and run
 
     def __call__(self, args):
-        if self.failed:
-            return None
         x = args[0]
         cpp = self._cpp_ok and x.device.type == "cpu" and x.shape[0] <= CPP_WRAPPER_MAX_BATCH
         try:
@@ -89,7 +88,6 @@ class CompiledNet:
                 return self(args)
             msg = f"torch.compile of the renderer failed ({exc!r:.200}); running eagerly"
             warnings.warn(msg, stacklevel=3)
-            self.failed = True
             return None
 
     def _compiled(self, stream: torch.dtype):

@@ -41,10 +41,8 @@ def fast_bf16_available(device: torch.device) -> bool:
     """True where bfloat16 matmul is fast: CUDA with bf16 support, or a CPU with bf16 matrix
     units (Intel AMX tiles or AVX512-BF16, :func:`sampo.core.precision.bf16_supported`, the
     rule training's ``precision=auto`` reads). A CPU that only emulates bf16 (AVX2, AVX-512
-    without BF16) stays in float32."""
-    if device.type in ("cuda", "cpu"):
-        return bf16_supported(device.type)
-    return False
+    without BF16) stays in float32; any other device is False."""
+    return bf16_supported(device.type)
 
 
 def resolve_dtype(dtype: str, device: torch.device) -> torch.dtype:
